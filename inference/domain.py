@@ -1,0 +1,519 @@
+"""Domains: features, locations, objects and the hypothesis space, loaded from JSON files.
+
+A domain is a frozen value. Validation happens once, here, and every error names the file, the
+path inside it and what is wrong, so a person editing a domain file can fix it without reading code.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from ._errors import DomainError
+
+PriorName = Literal["uniform", "simpler-first"]
+
+
+@dataclass(frozen=True, slots=True)
+class Feature:
+    name: str
+    values: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Location:
+    id: str
+    label: str
+
+
+@dataclass(frozen=True, slots=True)
+class DomainObject:
+    """An object to place, with one value for every feature of its domain (in domain order)."""
+
+    name: str
+    features: tuple[tuple[str, str], ...]
+
+    def value(self, feature: str) -> str:
+        for name, value in self.features:
+            if name == feature:
+                return value
+        raise KeyError(feature)
+
+    def as_dict(self) -> dict[str, str]:
+        return dict(self.features)
+
+
+@dataclass(frozen=True, slots=True)
+class Leaf:
+    location: str
+
+
+@dataclass(frozen=True, slots=True)
+class Split:
+    feature: str
+    branches: tuple[tuple[str, Node], ...]
+    default: Node
+
+    def child(self, value: str) -> Node:
+        for branch_value, node in self.branches:
+            if branch_value == value:
+                return node
+        return self.default
+
+
+Node = Leaf | Split
+
+
+@dataclass(frozen=True, slots=True)
+class Tree:
+    """One reward hypothesis: a decision tree from object features to a location."""
+
+    name: str
+    root: Node
+    prior: float = 1.0
+
+    def location_of(self, obj: DomainObject) -> str:
+        return self.path(obj)[1]
+
+    def relevant_features(self, obj: DomainObject) -> frozenset[str]:
+        return self.path(obj)[0]
+
+    def path(self, obj: DomainObject) -> tuple[frozenset[str], str]:
+        """The features tested on the way to `obj`'s leaf, and the leaf's location."""
+        tested: set[str] = set()
+        node = self.root
+        while isinstance(node, Split):
+            tested.add(node.feature)
+            node = node.child(obj.value(node.feature))
+        return frozenset(tested), node.location
+
+    def to_json(self) -> Any:
+        return node_to_json(self.root)
+
+
+@dataclass(frozen=True, slots=True)
+class ExplicitSpace:
+    trees: tuple[Tree, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class TreeFamily:
+    """Every tree that splits on all features of a non-empty subset of at most `max_features`."""
+
+    max_features: int
+    prior: PriorName = "uniform"
+
+
+HypothesisSpace = ExplicitSpace | TreeFamily
+
+
+@dataclass(frozen=True, slots=True)
+class Domain:
+    name: str
+    features: tuple[Feature, ...]
+    locations: tuple[Location, ...]
+    objects: tuple[DomainObject, ...]
+    hypotheses: HypothesisSpace
+    location_groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    description: str = ""
+    source: str = field(default="<memory>", compare=False)
+    # Derived once: the engine asks for these in its inner loops.
+    feature_names: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    location_ids: tuple[str, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "feature_names", tuple(f.name for f in self.features))
+        object.__setattr__(self, "location_ids", tuple(loc.id for loc in self.locations))
+
+    def feature(self, name: str) -> Feature:
+        for feature in self.features:
+            if feature.name == name:
+                return feature
+        raise KeyError(name)
+
+    def location(self, location_id: str) -> Location:
+        for loc in self.locations:
+            if loc.id == location_id:
+                return loc
+        raise KeyError(location_id)
+
+    def object(self, name: str) -> DomainObject:
+        for obj in self.objects:
+            if obj.name == name:
+                return obj
+        raise KeyError(name)
+
+    def make_object(self, name: str, features: Mapping[str, str]) -> DomainObject:
+        """Validate and build an object of this domain (for objects not in the domain file)."""
+        return _parse_object(
+            {"name": name, "features": dict(features)}, self.features, self.source, "object"
+        )
+
+    def all_objects(self) -> Iterator[DomainObject]:
+        """Every combination of feature values, named by its values: the held-out pool."""
+        from itertools import product
+
+        for values in product(*(f.values for f in self.features)):
+            pairs = tuple(zip(self.feature_names, values, strict=True))
+            yield DomainObject(" ".join(values), pairs)
+
+    def with_hypotheses(self, hypotheses: HypothesisSpace) -> Domain:
+        return Domain(
+            self.name,
+            self.features,
+            self.locations,
+            self.objects,
+            hypotheses,
+            self.location_groups,
+            self.description,
+            self.source,
+        )
+
+
+# ---------------------------------------------------------------- loading
+
+
+def shipped_domain_names() -> list[str]:
+    folder = resources.files("inference") / "domains"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+
+
+def load_domain(name_or_path: str | Path, extra_dirs: Sequence[Path] = ()) -> Domain:
+    """Load a shipped domain by name, a domain from `extra_dirs` by name, or a file by path."""
+    text_name = str(name_or_path)
+    candidate = Path(text_name)
+    if candidate.suffix == ".json" or candidate.exists():
+        if not candidate.is_file():
+            raise DomainError(text_name, "", "no such domain file")
+        return _load_file(candidate)
+    for folder in extra_dirs:
+        path = Path(folder) / f"{text_name}.json"
+        if path.is_file():
+            return _load_file(path)
+    shipped = resources.files("inference") / "domains" / f"{text_name}.json"
+    if shipped.is_file():
+        return parse_domain(
+            _read_json(shipped.read_text(encoding="utf-8"), f"{text_name}.json"),
+            source=f"{text_name}.json",
+        )
+    known = ", ".join(shipped_domain_names())
+    raise DomainError(text_name, "", f"unknown domain; shipped domains are: {known}")
+
+
+def _load_file(path: Path) -> Domain:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise DomainError(str(path), "", f"cannot read file: {exc}") from exc
+    return parse_domain(_read_json(text, str(path)), source=str(path))
+
+
+def _read_json(text: str, source: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DomainError(
+            source, f"line {exc.lineno} column {exc.colno}", f"invalid JSON: {exc.msg}"
+        ) from exc
+
+
+def parse_domain(data: Any, source: str = "<memory>") -> Domain:
+    """Validate a decoded domain document and build the `Domain`."""
+    top = _mapping(data, source, "")
+    _only_keys(
+        top,
+        {
+            "name",
+            "description",
+            "features",
+            "locations",
+            "location_groups",
+            "objects",
+            "hypotheses",
+        },
+        source,
+        "",
+    )
+    name = _string(top.get("name"), source, "name")
+    description = top.get("description", "")
+    if not isinstance(description, str):
+        raise DomainError(source, "description", "must be a string")
+    features = _parse_features(top.get("features"), source)
+    locations = _parse_locations(top.get("locations"), source)
+    location_ids = {loc.id for loc in locations}
+    groups = _parse_groups(top.get("location_groups", {}), location_ids, source)
+    raw_objects = top.get("objects")
+    if not isinstance(raw_objects, list) or not raw_objects:
+        raise DomainError(source, "objects", "must be a non-empty list of objects")
+    objects = tuple(
+        _parse_object(o, features, source, f"objects[{i}]") for i, o in enumerate(raw_objects)
+    )
+    seen: set[str] = set()
+    for i, obj in enumerate(objects):
+        if obj.name in seen:
+            raise DomainError(source, f"objects[{i}].name", f"duplicate object name {obj.name!r}")
+        seen.add(obj.name)
+    hypotheses = _parse_hypotheses(top.get("hypotheses"), features, location_ids, source)
+    return Domain(name, features, locations, objects, hypotheses, groups, description, source)
+
+
+def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
+    mapping = _mapping(raw, source, "features")
+    if not mapping:
+        raise DomainError(source, "features", "must name at least one feature")
+    features = []
+    for fname, values in mapping.items():
+        path = f"features.{fname}"
+        if not fname.strip():
+            raise DomainError(source, path, "feature names must be non-empty")
+        if not isinstance(values, list) or not values:
+            raise DomainError(source, path, "must be a non-empty list of value strings")
+        clean = tuple(_string(v, source, f"{path}[{i}]") for i, v in enumerate(values))
+        if len(set(clean)) != len(clean):
+            raise DomainError(source, path, f"duplicate values in {list(clean)}")
+        features.append(Feature(fname, clean))
+    return tuple(features)
+
+
+def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
+    if not isinstance(raw, list) or len(raw) < 2:
+        raise DomainError(source, "locations", "must be a list of at least two locations")
+    locations = []
+    for i, item in enumerate(raw):
+        path = f"locations[{i}]"
+        entry = _mapping(item, source, path)
+        _only_keys(entry, {"id", "label"}, source, path)
+        loc_id = _string(entry.get("id"), source, f"{path}.id")
+        label = entry.get("label", loc_id)
+        locations.append(Location(loc_id, _string(label, source, f"{path}.label")))
+    ids = [loc.id for loc in locations]
+    for i, loc_id in enumerate(ids):
+        if ids.index(loc_id) != i:
+            raise DomainError(source, f"locations[{i}].id", f"duplicate location id {loc_id!r}")
+    return tuple(locations)
+
+
+def _parse_groups(
+    raw: Any, location_ids: set[str], source: str
+) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    mapping = _mapping(raw, source, "location_groups")
+    groups = []
+    for gname, members in mapping.items():
+        path = f"location_groups.{gname}"
+        if not isinstance(members, list) or not members:
+            raise DomainError(source, path, "must be a non-empty list of location ids")
+        for i, member in enumerate(members):
+            if member not in location_ids:
+                raise DomainError(source, f"{path}[{i}]", f"unknown location {member!r}")
+        groups.append((gname, tuple(members)))
+    return tuple(groups)
+
+
+def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: str) -> DomainObject:
+    entry = _mapping(raw, source, path)
+    _only_keys(entry, {"name", "features"}, source, path)
+    name = _string(entry.get("name"), source, f"{path}.name")
+    values = _mapping(entry.get("features"), source, f"{path}.features")
+    known = {f.name for f in features}
+    for key in values:
+        if key not in known:
+            raise DomainError(
+                source,
+                f"{path}.features.{key}",
+                f"unknown feature {key!r}; features are {sorted(known)}",
+            )
+    pairs = []
+    for feature in features:
+        if feature.name not in values:
+            raise DomainError(source, f"{path}.features", f"missing feature {feature.name!r}")
+        value = values[feature.name]
+        if value not in feature.values:
+            raise DomainError(
+                source,
+                f"{path}.features.{feature.name}",
+                f"unknown value {value!r}; values are {list(feature.values)}",
+            )
+        pairs.append((feature.name, value))
+    return DomainObject(name, tuple(pairs))
+
+
+def _parse_hypotheses(
+    raw: Any, features: tuple[Feature, ...], location_ids: set[str], source: str
+) -> HypothesisSpace:
+    entry = _mapping(raw, source, "hypotheses")
+    if "family" in entry:
+        _only_keys(entry, {"family", "max_features", "prior"}, source, "hypotheses")
+        if entry["family"] != "all-trees":
+            raise DomainError(
+                source,
+                "hypotheses.family",
+                f"unknown family {entry['family']!r}; the one family is 'all-trees'",
+            )
+        k = entry.get("max_features", len(features))
+        if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= len(features):
+            raise DomainError(
+                source,
+                "hypotheses.max_features",
+                f"must be an integer from 1 to {len(features)}, got {k!r}",
+            )
+        prior = entry.get("prior", "uniform")
+        if prior not in ("uniform", "simpler-first"):
+            raise DomainError(
+                source, "hypotheses.prior", f"must be 'uniform' or 'simpler-first', got {prior!r}"
+            )
+        return TreeFamily(k, prior)
+    _only_keys(entry, {"trees"}, source, "hypotheses")
+    raw_trees = entry.get("trees")
+    if not isinstance(raw_trees, list) or not raw_trees:
+        raise DomainError(
+            source, "hypotheses", "needs a non-empty 'trees' list or a 'family' entry"
+        )
+    trees = []
+    names: set[str] = set()
+    feature_map = {f.name: f for f in features}
+    for i, item in enumerate(raw_trees):
+        path = f"hypotheses.trees[{i}]"
+        tree_entry = _mapping(item, source, path)
+        _only_keys(tree_entry, {"name", "tree", "prior"}, source, path)
+        name = _string(tree_entry.get("name"), source, f"{path}.name")
+        if name in names:
+            raise DomainError(source, f"{path}.name", f"duplicate tree name {name!r}")
+        names.add(name)
+        prior = tree_entry.get("prior", 1.0)
+        if isinstance(prior, bool) or not isinstance(prior, int | float) or not prior > 0:
+            raise DomainError(source, f"{path}.prior", f"must be a positive number, got {prior!r}")
+        root = parse_node(
+            tree_entry.get("tree"), feature_map, location_ids, source, f"{path}.tree", ()
+        )
+        trees.append(Tree(name, root, float(prior)))
+    return ExplicitSpace(tuple(trees))
+
+
+def parse_node(
+    raw: Any,
+    features: Mapping[str, Feature],
+    location_ids: set[str],
+    source: str,
+    path: str,
+    above: tuple[str, ...],
+) -> Node:
+    """Parse a tree node: a location id (leaf) or {"feature", "branches", "default"}."""
+    if isinstance(raw, str):
+        if raw not in location_ids:
+            raise DomainError(
+                source, path, f"unknown location {raw!r}; locations are {sorted(location_ids)}"
+            )
+        return Leaf(raw)
+    entry = _mapping(raw, source, path)
+    _only_keys(entry, {"feature", "branches", "default"}, source, path)
+    fname = entry.get("feature")
+    if not isinstance(fname, str) or fname not in features:
+        raise DomainError(
+            source, f"{path}.feature", f"unknown feature {fname!r}; features are {sorted(features)}"
+        )
+    if fname in above:
+        raise DomainError(
+            source, f"{path}.feature", f"feature {fname!r} is already tested above this node"
+        )
+    if "default" not in entry:
+        raise DomainError(source, path, "a split needs a 'default' node")
+    branches_raw = _mapping(entry.get("branches", {}), source, f"{path}.branches")
+    branches = []
+    for value, child in branches_raw.items():
+        if value not in features[fname].values:
+            raise DomainError(
+                source,
+                f"{path}.branches.{value}",
+                f"unknown value {value!r} of {fname!r}; values are {list(features[fname].values)}",
+            )
+        branches.append(
+            (
+                value,
+                parse_node(
+                    child,
+                    features,
+                    location_ids,
+                    source,
+                    f"{path}.branches.{value}",
+                    (*above, fname),
+                ),
+            )
+        )
+    default = parse_node(
+        entry["default"], features, location_ids, source, f"{path}.default", (*above, fname)
+    )
+    return Split(fname, tuple(branches), default)
+
+
+def node_to_json(node: Node) -> Any:
+    if isinstance(node, Leaf):
+        return node.location
+    return {
+        "feature": node.feature,
+        "branches": {v: node_to_json(c) for v, c in node.branches},
+        "default": node_to_json(node.default),
+    }
+
+
+def domain_to_json(domain: Domain) -> dict[str, Any]:
+    """The inverse of `parse_domain` (for storing inline domains)."""
+    hyp: dict[str, Any]
+    if isinstance(domain.hypotheses, TreeFamily):
+        hyp = {
+            "family": "all-trees",
+            "max_features": domain.hypotheses.max_features,
+            "prior": domain.hypotheses.prior,
+        }
+    else:
+        hyp = {
+            "trees": [
+                {"name": t.name, "tree": t.to_json(), "prior": t.prior}
+                for t in domain.hypotheses.trees
+            ]
+        }
+    return {
+        "name": domain.name,
+        "description": domain.description,
+        "features": {f.name: list(f.values) for f in domain.features},
+        "locations": [{"id": loc.id, "label": loc.label} for loc in domain.locations],
+        "location_groups": {g: list(m) for g, m in domain.location_groups},
+        "objects": [{"name": o.name, "features": o.as_dict()} for o in domain.objects],
+        "hypotheses": hyp,
+    }
+
+
+def _mapping(raw: Any, source: str, path: str) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise DomainError(source, path, f"must be an object, got {type(raw).__name__}")
+    for key in raw:
+        if not isinstance(key, str):
+            raise DomainError(source, path, f"keys must be strings, got {key!r}")
+    return raw
+
+
+def _string(raw: Any, source: str, path: str) -> str:
+    if not isinstance(raw, str) or not raw.strip():
+        raise DomainError(source, path, f"must be a non-empty string, got {raw!r}")
+    return raw
+
+
+def _only_keys(entry: Mapping[str, Any], allowed: set[str], source: str, path: str) -> None:
+    for key in entry:
+        if key not in allowed:
+            raise DomainError(
+                source,
+                f"{path}.{key}" if path else key,
+                f"unknown key {key!r}; expected one of {sorted(allowed)}",
+            )
+
+
+def parse_tree(
+    domain: Domain, raw: Any, name: str = "true preference", source: str = "<tree>"
+) -> Tree:
+    """Parse one tree in the domain-file node form against `domain` (e.g. a `--true` tree)."""
+    features = {f.name: f for f in domain.features}
+    return Tree(name, parse_node(raw, features, set(domain.location_ids), source, "tree", ()))

@@ -1,0 +1,146 @@
+"""Candidate questions and acquisition functions.
+
+An acquisition function has one signature, `(belief, questions) -> scores`, and scores every
+candidate at once: the engines compute the predictive distributions for a whole batch in a few
+array operations, which is what keeps a turn under a millisecond on the tree family.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+
+from .answers import location_mask, noise_matrix, question_latent, resolve_object
+from .belief import Belief, FloatArray, binary_entropy, entropy_of
+from .domain import Domain
+from .evidence import (
+    FeatureQuestion,
+    HypothesisQuestion,
+    LocationQuestion,
+    Question,
+    StateQuestion,
+)
+from .latent import LocationOf
+
+Acquisition = Callable[[Belief, Sequence[Question]], FloatArray]
+QUESTION_KINDS = ("feature", "hypothesis", "state", "location")
+
+
+@dataclass(frozen=True, slots=True)
+class ScoredQuestion:
+    question: Question
+    gain: float
+
+
+def candidate_questions(
+    domain: Domain,
+    obj: str,
+    scene: Sequence[str] | None = None,
+    kinds: Sequence[str] = QUESTION_KINDS,
+) -> list[Question]:
+    """Every question of the requested kinds about `obj`, for a scene of object names.
+
+    Hypothesis statements are conjunctions of `obj`'s own feature values, sent to a location or a
+    location group, about the scene objects they cover. Statements that cover the same objects
+    and locations are the same question to the belief; only the simplest wording is kept.
+    """
+    for kind in kinds:
+        if kind not in QUESTION_KINDS:
+            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+    target = resolve_object(domain, obj)
+    names = list(scene) if scene is not None else [o.name for o in domain.objects]
+    scene_objects = [resolve_object(domain, n) for n in names]
+    if target.name not in names:
+        scene_objects.append(target)
+    out: list[Question] = []
+    if "feature" in kinds:
+        out.append(FeatureQuestion(obj, domain.feature_names))
+    if "location" in kinds:
+        out.append(LocationQuestion(obj))
+    if "state" in kinds:
+        out.extend(StateQuestion(obj, loc) for loc in domain.location_ids)
+    if "hypothesis" in kinds:
+        full = (1 << len(domain.locations)) - 1
+        targets: list[tuple[tuple[str, ...], str]] = [
+            ((loc.id,), loc.label) for loc in domain.locations
+        ]
+        targets += [(members, group) for group, members in domain.location_groups]
+        target_masks = [location_mask(domain, locations) for locations, _ in targets]
+        seen: set[tuple[tuple[str, ...], int]] = set()
+        for size in range(1, len(target.features) + 1):
+            for condition in combinations(target.features, size):
+                covers = tuple(
+                    o.name for o in scene_objects if all(o.value(f) == v for f, v in condition)
+                )
+                for (locations, label), mask in zip(targets, target_masks, strict=True):
+                    key = (covers, mask)
+                    if mask == full or key in seen:
+                        continue
+                    seen.add(key)
+                    out.append(HypothesisQuestion(obj, condition, tuple(locations), label, covers))
+    return out
+
+
+def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> FloatArray:
+    """I(hypothesis; answer) in nats for each question (Lindley 1956; MacKay 1992).
+
+    I = H(answer) - E_theta H(answer | theta). Answers depend on the hypothesis only through a
+    latent quantity t, so both terms need just the predictive distribution of t.
+    """
+    domain, model = belief.domain, belief.user_model
+    gains = np.zeros(len(questions))
+    location_cache: dict[str, FloatArray] = {}
+    binary: list[tuple[int, float]] = []
+    hypothesis: list[tuple[int, HypothesisQuestion]] = []
+    for i, q in enumerate(questions):
+        if isinstance(q, HypothesisQuestion):
+            hypothesis.append((i, q))
+            continue
+        if isinstance(q, StateQuestion | LocationQuestion):
+            if q.object not in location_cache:
+                location_cache[q.object] = belief.predict(LocationOf(belief.object(q.object)))
+            p_t = location_cache[q.object]
+        else:
+            p_t = belief.predict(question_latent(domain, q))
+        if isinstance(q, StateQuestion):
+            binary.append((i, float(p_t[domain.location_ids.index(q.location)])))
+            continue
+        noise = noise_matrix(domain, q, model)
+        noise = noise / noise.sum(axis=0, keepdims=True)  # 'paper' rows are not a distribution
+        p_a = noise @ p_t
+        conditional = sum(float(p_t[t]) * entropy_of(noise[:, t]) for t in np.flatnonzero(p_t))
+        gains[i] = entropy_of(p_a) - conditional
+    if hypothesis:
+        mask_of = {
+            locs: location_mask(domain, locs) for locs in {q.locations for _, q in hypothesis}
+        }
+        groups = sorted({q.covers for _, q in hypothesis})
+        masks = sorted(set(mask_of.values()))
+        objs = [tuple(belief.object(n) for n in g) for g in groups]
+        table = belief.predict_all_in(objs, masks)
+        group_row = {g: r for r, g in enumerate(groups)}
+        mask_col = {m: c for c, m in enumerate(masks)}
+        for i, q in hypothesis:
+            p = table[group_row[q.covers], mask_col[mask_of[q.locations]]]
+            binary.append((i, float(p)))
+    if binary:
+        idx = np.asarray([i for i, _ in binary])
+        p_true = np.clip(np.asarray([p for _, p in binary]), 0.0, 1.0)
+        eps = model.epsilon
+        p_yes = (1 - eps) * p_true + eps * (1 - p_true)
+        gains[idx] = binary_entropy(p_yes) - binary_entropy(np.asarray([eps]))[0]
+    return np.maximum(gains, 0.0)
+
+
+def rank_questions(
+    belief: Belief,
+    questions: Sequence[Question],
+    acquisition: Acquisition = expected_information_gain,
+) -> list[ScoredQuestion]:
+    """Questions by decreasing score; ties keep the candidate order (feature questions first)."""
+    scores = acquisition(belief, questions)
+    order = np.argsort(-scores, kind="stable")
+    return [ScoredQuestion(questions[i], float(scores[i])) for i in order]

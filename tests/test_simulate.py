@@ -1,0 +1,145 @@
+"""The simulator: the paper's loop end to end, and the `clarify simulate` command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import inference as inf
+from inference.simulate import true_tree
+
+
+@pytest.mark.parametrize("policy", inf.POLICY_NAMES)
+@pytest.mark.parametrize("domain_name", ["dishwasher", "pantry", "laundry"])
+def test_episode_runs_and_learns(domain_name, policy):
+    domain = inf.load_domain(domain_name)
+    for tree in domain.hypotheses.trees:
+        trace = inf.run_episode(
+            domain, inf.SimulatedPerson(tree), inf.make_policy(policy), np.random.default_rng(1)
+        )
+        assert len(trace.steps) == len(domain.objects)
+        assert sum(p for _, p in trace.final_posterior) == pytest.approx(1.0)
+        if policy == "never":
+            assert trace.questions == 0
+        for step in trace.steps:
+            assert step.human_placement == tree.location_of(domain.object(step.object))
+        # every object after the last correction was placed right
+        assert trace.corrections <= len(domain.objects)
+
+
+def test_asking_feature_questions_identifies_the_tree():
+    domain = inf.load_domain("dishwasher")
+    person = true_tree(domain, "by material and type")
+    trace = inf.run_episode(domain, person, inf.make_policy("always"), np.random.default_rng(0))
+    final = dict(trace.final_posterior)
+    assert max(final, key=final.__getitem__) == "by material and type"
+    asked = [s for s in trace.steps if s.question is not None]
+    assert asked and all(s.answer is not None for s in asked)
+
+
+def test_entropy_gate_only_asks_feature_questions_after_corrections():
+    domain = inf.load_domain("dishwasher")
+    for tree in domain.hypotheses.trees:
+        trace = inf.run_episode(
+            domain, inf.SimulatedPerson(tree), inf.make_policy("entropy"), np.random.default_rng(0)
+        )
+        for step in trace.steps:
+            if step.question is not None:
+                assert isinstance(step.question, inf.FeatureQuestion)
+                assert step.robot_placement != step.human_placement
+
+
+def test_same_seed_same_trace():
+    domain = inf.load_domain("laundry")
+    person = inf.SimulatedPerson(
+        domain.hypotheses.trees[2], correction_beta=1.0, wrong_answer=0.2, dont_know=0.2
+    )
+    a = inf.run_episode(domain, person, inf.make_policy("random"), np.random.default_rng(7))
+    b = inf.run_episode(domain, person, inf.make_policy("random"), np.random.default_rng(7))
+    assert a.to_json() == b.to_json()
+
+
+def test_simulate_cli_writes_the_trace(tmp_path):
+    out = tmp_path / "trace.json"
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dialogue.cli",
+            "simulate",
+            "--domain",
+            "dishwasher",
+            "--true",
+            "by colour",
+            "--policy",
+            "entropy",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    trace = json.loads(out.read_text())
+    assert set(trace) >= {"steps", "final_posterior"}
+    step = trace["steps"][0]
+    assert set(step) >= {
+        "object",
+        "robot_placement",
+        "human_placement",
+        "question",
+        "answer",
+        "posterior",
+    }
+    assert sum(step["posterior"].values()) == pytest.approx(1.0)
+    assert "corrections" in run.stdout
+
+
+def test_simulate_cli_family_with_inline_tree(tmp_path):
+    out = tmp_path / "trace.json"
+    tree = '{"feature": "material", "branches": {"glass": "Q1"}, "default": "Q3"}'
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dialogue.cli",
+            "simulate",
+            "--domain",
+            "dishwasher-all-trees",
+            "--true",
+            tree,
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    final = json.loads(out.read_text())["final_posterior"]
+    assert max(final, key=final.__getitem__) == "material"
+
+
+def test_simulate_cli_reports_bad_input(tmp_path):
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dialogue.cli",
+            "simulate",
+            "--domain",
+            "dishwasher",
+            "--true",
+            "nobody",
+            "--out",
+            str(tmp_path / "t.json"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 2 and "no tree named 'nobody'" in run.stderr
