@@ -65,6 +65,27 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from dialogue.service import create_app
+    from dialogue.settings import Settings
+
+    overrides: dict[str, Any] = {"host": args.host, "port": args.port}
+    if args.database:
+        overrides["database_url"] = args.database
+    if args.domains:
+        overrides["domains_dir"] = Path(args.domains)
+    if args.no_model:
+        overrides["load_model"] = False
+    settings = Settings(**overrides)
+    app = create_app(settings)
+    print(f"Clarify on http://{settings.host}:{settings.port}/ (database {settings.database_url})",
+          flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clarify", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -88,6 +109,17 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", default="trace.json")
     sim.set_defaults(run=_simulate)
+
+    serve = sub.add_parser("serve", help="run the REST service and the web page")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--database", default=None,
+                       help="SQLAlchemy URL (default: sqlite:///clarify.db in the working dir)")
+    serve.add_argument("--domains", default=None, help="a folder of extra domain files")
+    serve.add_argument("--no-model", action="store_true",
+                       help="grounding-only parsing and template questions (no language model)")
+    serve.add_argument("--log-level", default="info")
+    serve.set_defaults(run=_serve)
     return parser
 
 

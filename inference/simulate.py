@@ -13,6 +13,7 @@ from .domain import Domain, ExplicitSpace
 from .engine import initial_belief
 from .evidence import (
     Answer,
+    AnswerValue,
     Correction,
     FeatureQuestion,
     HypothesisQuestion,
@@ -177,3 +178,16 @@ def true_tree(domain: Domain, name: str) -> SimulatedPerson:
             return SimulatedPerson(tree)
     known = [t.name for t in domain.hypotheses.trees]
     raise ValueError(f"no tree named {name!r}; trees are {known}")
+
+
+def answer_value_from_json(question: Question, value: Any) -> AnswerValue | None:
+    if value is None:
+        return None
+    if isinstance(question, FeatureQuestion):
+        return frozenset(str(v) for v in value)
+    return str(value)
+
+
+def answer_from_json(question: Question, data: dict[str, Any]) -> Answer:
+    soft = tuple((answer_value_from_json(question, v), float(p)) for v, p in data.get("soft", []))
+    return Answer(question, answer_value_from_json(question, data.get("value")), soft)

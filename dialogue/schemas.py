@@ -1,0 +1,180 @@
+"""Request and response bodies of the REST API (pydantic, kept apart: requests are what a client
+may send, responses what it gets back; no internal arrays leak into either)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+Text = Annotated[str, StringConstraints(max_length=2000)]
+Name = Annotated[str, StringConstraints(min_length=1, max_length=200)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PolicyIn(Strict):
+    name: Literal["never", "always", "entropy", "eig", "random"] = "eig"
+    cost: float = Field(default=0.15, ge=0, le=100)
+    threshold: float = Field(default=0.55, ge=0, le=1)
+
+
+class UserModelIn(Strict):
+    beta: float = Field(default=2.0, ge=0, le=50)
+    alpha: float = Field(default=0.8, gt=0, lt=1)
+    epsilon: float = Field(default=0.1, gt=0, lt=0.5)
+    feature_likelihood: Literal["paper", "normalized"] = "normalized"
+
+
+class SessionCreate(Strict):
+    domain: Name | dict[str, Any] = Field(
+        description="a shipped domain's name, or an inline domain object")
+    policy: PolicyIn = PolicyIn()
+    user_model: UserModelIn = UserModelIn()
+    objects: list[Name] | None = Field(default=None, max_length=1000,
+                                       description="the order of objects to place")
+
+
+class MessageIn(Strict):
+    text: Text
+
+
+class AcceptanceIn(Strict):
+    kind: Literal["acceptance"]
+    object: Name
+
+
+class CorrectionIn(Strict):
+    kind: Literal["correction"]
+    object: Name
+    location: Name
+
+
+class StateIn(Strict):
+    kind: Literal["state"]
+    placements: dict[Name, Name] = Field(max_length=1000)
+
+
+Observation = Annotated[AcceptanceIn | CorrectionIn | StateIn, Field(discriminator="kind")]
+
+
+class AnswerIn(Strict):
+    """Exactly one of: a feature set, a yes/no/unsure answer, a location id, or free text."""
+
+    features: list[Name] | None = Field(default=None, max_length=50)
+    answer: Literal["yes", "no", "unsure"] | None = None
+    location: Name | None = None
+    text: Text | None = None
+
+
+# ---------------------------------------------------------------- responses
+
+
+class LocationOut(BaseModel):
+    id: str
+    label: str
+
+
+class ObjectOut(BaseModel):
+    name: str
+    features: dict[str, str]
+
+
+class DomainOut(BaseModel):
+    name: str
+    description: str
+    features: dict[str, list[str]]
+    locations: list[LocationOut]
+    location_groups: dict[str, list[str]]
+    objects: list[ObjectOut]
+    hypothesis_space: Literal["explicit", "family"]
+
+
+class BarOut(BaseModel):
+    label: str
+    probability: float
+
+
+class BeliefOut(BaseModel):
+    kind: Literal["explicit", "family"]
+    entropy: float
+    normalized_entropy: float
+    bars: list[BarOut]
+    predictive: dict[str, dict[str, float]]
+
+
+class QuestionOut(BaseModel):
+    id: int = Field(description="the seq of the event that asked it")
+    kind: Literal["feature", "hypothesis", "state", "location"]
+    text: str
+    object: str
+    structured: dict[str, Any]
+    options: dict[str, Any]
+
+
+class ProposalOut(BaseModel):
+    object: str
+    location: str
+    label: str
+
+
+class SessionOut(BaseModel):
+    id: str
+    created_at: float
+    domain: DomainOut
+    policy: dict[str, Any]
+    placements: dict[str, str]
+    proposal: ProposalOut | None
+    pending_question: QuestionOut | None
+    next_object: str | None
+    done: bool
+    event_count: int
+    belief: BeliefOut
+
+
+class SessionSummaryOut(BaseModel):
+    id: str
+    domain: str
+    created_at: float
+    event_count: int
+
+
+class MessageOut(BaseModel):
+    kind: Literal["proposal", "question", "reask", "ack", "done", "info"]
+    text: str
+    question: QuestionOut | None = None
+    proposal: ProposalOut | None = None
+
+
+class TurnOut(BaseModel):
+    messages: list[MessageOut]
+    session: SessionOut
+
+
+class ProposalDetailOut(ProposalOut):
+    distribution: dict[str, float]
+
+
+class RankedQuestionOut(BaseModel):
+    kind: str
+    structured: dict[str, Any]
+    gain: float
+
+
+class EventOut(BaseModel):
+    seq: int
+    type: str
+    payload: dict[str, Any]
+    belief: dict[str, Any]
+    created_at: float
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok"]
+
+
+class ReadyOut(BaseModel):
+    model: bool
+    database: bool

@@ -1,0 +1,33 @@
+"""Service settings, from the environment (prefix CLARIFY_) or the `clarify serve` flags."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CLARIFY_", extra="ignore")
+
+    database_url: str = "sqlite:///clarify.db"
+    host: str = "127.0.0.1"
+    port: int = 8000
+    domains_dir: Path | None = None
+    load_model: bool = True
+    phrase_with_model: bool = True
+    model_threads: int = Field(default=2, ge=1, le=64)
+    model_concurrency: int = Field(default=1, ge=1, le=16)
+    session_cache_size: int = Field(default=256, ge=1)
+    max_body_bytes: int = Field(default=1_000_000, ge=1_000)
+    max_text_chars: int = Field(default=2_000, ge=10)
+    cors_origins: list[str] = []
+    default_policy: str = "eig"
+    default_cost: float = 0.15
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()
