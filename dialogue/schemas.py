@@ -178,3 +178,17 @@ class HealthOut(BaseModel):
 class ReadyOut(BaseModel):
     model: bool
     database: bool
+
+
+class ErrorOut(BaseModel):
+    detail: str
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorOut, "description": text} for code, text in [
+        (400, "the body could not be read"), (401, "missing or wrong API key"), (404, "unknown session or object"),
+        (409, "the request does not fit the session's state, or is still in flight"),
+        (413, "request body too large"), (422, "invalid request"),
+        (429, "rate limit exceeded (see Retry-After)"),
+        (503, "not ready or overloaded (see Retry-After)")]
+}

@@ -24,6 +24,19 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=1_000_000, ge=1_000)
     max_text_chars: int = Field(default=2_000, ge=10)
     cors_origins: list[str] = []
+    # "name=sha256hex,name2=sha256hex" (see `clarify hash-key`); empty means auth off, which is
+    # only allowed on a loopback address.
+    api_keys: str = ""
+    admin_keys: str = ""
+    rate_limit_per_second: float = Field(default=200.0, gt=0)
+    rate_limit_burst: int = Field(default=400, ge=1)
+    max_in_flight: int = Field(default=128, ge=1)
+
+    def key_entries(self) -> tuple[list[str], list[str]]:
+        def split(text: str) -> list[str]:
+            return [e.strip() for e in text.split(",") if e.strip()]
+
+        return split(self.api_keys), split(self.admin_keys)
     default_policy: str = "eig"
     default_cost: float = 0.15
 

@@ -17,6 +17,15 @@ from ._errors import DomainError
 
 PriorName = Literal["uniform", "simpler-first"]
 
+# Bounds that keep every engine array small: location sets are bitmasks in int64, a feature
+# question has 2^features answers, and the family engine holds one row per leaf.
+MAX_FEATURES = 6
+MAX_VALUES = 100
+MAX_LOCATIONS = 60
+MAX_OBJECTS = 5_000
+MAX_TREES = 200_000
+MAX_FAMILY_LEAVES = 2_000_000
+
 
 @dataclass(frozen=True, slots=True)
 class Feature:
@@ -247,8 +256,8 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
     location_ids = {loc.id for loc in locations}
     groups = _parse_groups(top.get("location_groups", {}), location_ids, source)
     raw_objects = top.get("objects")
-    if not isinstance(raw_objects, list) or not raw_objects:
-        raise DomainError(source, "objects", "must be a non-empty list of objects")
+    if not isinstance(raw_objects, list) or not 1 <= len(raw_objects) <= MAX_OBJECTS:
+        raise DomainError(source, "objects", f"must be a list of 1 to {MAX_OBJECTS} objects")
     objects = tuple(
         _parse_object(o, features, source, f"objects[{i}]") for i, o in enumerate(raw_objects)
     )
@@ -265,6 +274,9 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
     mapping = _mapping(raw, source, "features")
     if not mapping:
         raise DomainError(source, "features", "must name at least one feature")
+    if len(mapping) > MAX_FEATURES:
+        raise DomainError(source, "features",
+                          f"at most {MAX_FEATURES} features, got {len(mapping)}")
     features = []
     for fname, values in mapping.items():
         path = f"features.{fname}"
@@ -272,6 +284,8 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
             raise DomainError(source, path, "feature names must be non-empty")
         if not isinstance(values, list) or not values:
             raise DomainError(source, path, "must be a non-empty list of value strings")
+        if len(values) > MAX_VALUES:
+            raise DomainError(source, path, f"at most {MAX_VALUES} values, got {len(values)}")
         clean = tuple(_string(v, source, f"{path}[{i}]") for i, v in enumerate(values))
         if len(set(clean)) != len(clean):
             raise DomainError(source, path, f"duplicate values in {list(clean)}")
@@ -280,8 +294,9 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
 
 
 def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
-    if not isinstance(raw, list) or len(raw) < 2:
-        raise DomainError(source, "locations", "must be a list of at least two locations")
+    if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_LOCATIONS:
+        raise DomainError(source, "locations",
+                          f"must be a list of 2 to {MAX_LOCATIONS} locations")
     locations = []
     for i, item in enumerate(raw):
         path = f"locations[{i}]"
