@@ -71,7 +71,7 @@ def create_app(settings: Settings | None = None, *, language: Language | None = 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = EventStore(config.database_url)
+        store = EventStore(config.database_url, sqlite_synchronous=config.sqlite_synchronous)
         app.state.settings = config
         app.state.store = store
         app.state.load_error = None
@@ -459,7 +459,7 @@ def _install_routes(app: FastAPI) -> None:
              tags=["robot"])
     async def get_belief(session_id: str, manager: ManagerDep, owner: OwnerDep,
                          admin: AdminDep) -> schemas.BeliefOut:
-        return views.belief_out(await manager.get(session_id, owner, admin))
+        return views.belief_out(await manager.get(session_id, owner, admin), every_object=True)
 
     @app.get("/v1/sessions/{session_id}/events", response_model=list[schemas.EventOut],
              tags=["robot"])

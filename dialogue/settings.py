@@ -13,6 +13,8 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CLARIFY_", extra="ignore")
 
     database_url: str = "sqlite:///clarify.db"
+    # NORMAL survives a crash or kill -9 of the server; FULL also survives power loss.
+    sqlite_synchronous: str = "NORMAL"
     host: str = "127.0.0.1"
     port: int = 8000
     domains_dir: Path | None = None

@@ -94,14 +94,18 @@ class StoredResponse:
 
 
 class EventStore:
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, *, sqlite_synchronous: str = "NORMAL") -> None:
         self.url = url
+        mode = sqlite_synchronous.upper()
+        if mode not in ("NORMAL", "FULL", "EXTRA"):
+            raise StoreError(f"sqlite synchronous must be NORMAL, FULL or EXTRA, got {mode!r}")
         try:
             self.engine: Engine = create_engine(url, future=True, pool_pre_ping=True)
         except (SQLAlchemyError, ValueError) as exc:
             raise StoreError(f"cannot open database {url!r}: {exc}") from exc
         if self.engine.dialect.name == "sqlite":
-            event.listen(self.engine, "connect", _sqlite_pragmas)
+            event.listen(self.engine, "connect",
+                         lambda conn, _record: _sqlite_pragmas(conn, mode))
         try:
             metadata.create_all(self.engine)
         except SQLAlchemyError as exc:
@@ -225,10 +229,12 @@ class EventStore:
             pass
 
 
-def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
+def _sqlite_pragmas(dbapi_connection: Any, synchronous: str) -> None:
     cursor = dbapi_connection.cursor()
     cursor.execute("PRAGMA journal_mode=WAL")
-    cursor.execute("PRAGMA synchronous=FULL")
+    # In WAL mode NORMAL keeps every committed transaction through a crash or kill -9 of the
+    # process (the WAL lives in the OS page cache); FULL adds an fsync per commit for power loss.
+    cursor.execute(f"PRAGMA synchronous={synchronous}")
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.execute("PRAGMA busy_timeout=5000")
     cursor.close()

@@ -137,8 +137,11 @@ def _after_feedback(turn: Turn, language: Language) -> None:
         turn.replies.append(Reply("ack", f"Got it: the {obj} goes on the {label}."))
     else:
         turn.replies.append(Reply("ack", f"Great, the {obj} stays there."))
-    ranked = s.ranked_questions(obj)
-    question = s.settings.make_policy().choose(s.belief, ranked, moment, s.rng())
+    policy = s.settings.make_policy()
+    question = None
+    if policy.considers(s.belief, moment):
+        ranked = s.ranked_questions(obj)
+        question = policy.choose(s.belief, ranked, moment, s.rng())
     if question is None:
         _propose_next(turn)
         return

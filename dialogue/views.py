@@ -22,9 +22,15 @@ def domain_out(domain: inf.Domain) -> schemas.DomainOut:
         else "explicit")
 
 
-def belief_out(session: Session) -> schemas.BeliefOut:
+def belief_out(session: Session, every_object: bool = False) -> schemas.BeliefOut:
     summary = belief_summary(session.belief)
-    predictive = {o.name: session.belief.location_distribution(o) for o in session.domain.objects}
+    # Only the objects still to place: the full table is GET /belief's, not every turn's.
+    todo = [o for o in session.domain.objects
+            if every_object or o.name not in session.placements]
+    table = session.belief.location_table(todo)
+    ids = session.domain.location_ids
+    predictive = {o.name: dict(zip(ids, row.tolist(), strict=True))
+                  for o, row in zip(todo, table, strict=True)}
     return schemas.BeliefOut(
         kind=summary["kind"], entropy=summary["entropy"],
         normalized_entropy=session.belief.normalized_entropy(),

@@ -59,6 +59,19 @@ class Belief(ABC):
             dtype=np.float64,
         ).reshape(len(groups), len(location_masks))
 
+    def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
+        """P(best location) for many objects at once, shape (objects, locations)."""
+        if not objs:
+            return np.zeros((0, len(self.domain.locations)))
+        return np.stack([self.predict(LocationOf(o)) for o in objs])
+
+    def location_distributions(self) -> dict[str, dict[str, float]]:
+        """The predictive location distribution of every object in the domain."""
+        table = self.location_table(self.domain.objects)
+        ids = self.domain.location_ids
+        return {o.name: dict(zip(ids, row.tolist(), strict=True))
+                for o, row in zip(self.domain.objects, table, strict=True)}
+
     # -- the public surface built on those
 
     def observe(self, evidence: Evidence) -> Self:

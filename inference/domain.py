@@ -133,10 +133,12 @@ class Domain:
     # Derived once: the engine asks for these in its inner loops.
     feature_names: tuple[str, ...] = field(init=False, repr=False, compare=False)
     location_ids: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    object_names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "feature_names", tuple(f.name for f in self.features))
         object.__setattr__(self, "location_ids", tuple(loc.id for loc in self.locations))
+        object.__setattr__(self, "object_names", tuple(o.name for o in self.objects))
 
     def feature(self, name: str) -> Feature:
         for feature in self.features:
@@ -151,10 +153,10 @@ class Domain:
         raise KeyError(location_id)
 
     def object(self, name: str) -> DomainObject:
-        for obj in self.objects:
-            if obj.name == name:
-                return obj
-        raise KeyError(name)
+        try:
+            return self.objects[self.object_names.index(name)]
+        except ValueError:
+            raise KeyError(name) from None
 
     def make_object(self, name: str, features: Mapping[str, str]) -> DomainObject:
         """Validate and build an object of this domain (for objects not in the domain file)."""

@@ -104,6 +104,16 @@ class ExplicitBelief(Belief):
         inside = np.asarray([(sets & ~m) == 0 for m in location_masks], dtype=np.float64)
         return np.asarray(hist @ inside.T, dtype=np.float64)
 
+    def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
+        if not objs:
+            return super().location_table(objs)
+        locations = np.stack([self.compiled.evaluate(o)[0] for o in objs], axis=1)  # (H, n)
+        n_loc = len(self.domain.locations)
+        keys = (locations + n_loc * np.arange(len(objs))[None, :]).ravel()
+        weights = np.repeat(self.posterior_array, len(objs))
+        table = np.bincount(keys, weights=weights, minlength=n_loc * len(objs))
+        return np.asarray(table.reshape(len(objs), n_loc), dtype=np.float64)
+
     def top(self, n: int = 10) -> list[tuple[str, float]]:
         order = np.argsort(-self.posterior_array, kind="stable")[:n]
         return [(self.compiled.trees[i].name, float(self.posterior_array[i])) for i in order]

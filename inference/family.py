@@ -212,6 +212,13 @@ class FamilyBelief(Belief):
         p_true = float(self.predict_all_in([latent.objs], [latent.location_mask])[0, 0])
         return np.asarray([1.0 - p_true, p_true])
 
+    def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
+        if self.coupled or not objs:
+            return super().location_table(objs)
+        leaves = np.stack([self.structure.leaves_of(o) for o in objs])  # (n, S)
+        return np.asarray(np.einsum("s,nsl->nl", self.subset_posterior_array,
+                                    self.leaf_probabilities[leaves]), dtype=np.float64)
+
     def _p_all_in_subset(self, k: int, leaves: Sequence[int], mask: int) -> float:
         """P(every leaf in `leaves` takes a location in `mask` | subset k)."""
         locs = np.arange(self.structure.n_locations)

@@ -20,6 +20,10 @@ class Policy(Protocol):
     @property
     def name(self) -> str: ...
 
+    def considers(self, belief: Belief, moment: Moment) -> bool:
+        """Whether `choose` could ask now; callers skip ranking questions when it cannot."""
+        ...
+
     def choose(
         self,
         belief: Belief,
@@ -34,6 +38,9 @@ class Policy(Protocol):
 @dataclass(frozen=True, slots=True)
 class Never:
     name: str = "never"
+
+    def considers(self, belief: Belief, moment: Moment) -> bool:
+        return False
 
     def choose(
         self,
@@ -50,6 +57,9 @@ class Always:
     """Ask the most informative question after every placement."""
 
     name: str = "always"
+
+    def considers(self, belief: Belief, moment: Moment) -> bool:
+        return True
 
     def choose(
         self,
@@ -72,6 +82,9 @@ class EntropyGate:
     def __post_init__(self) -> None:
         if not 0 <= self.threshold <= 1:
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold!r}")
+
+    def considers(self, belief: Belief, moment: Moment) -> bool:
+        return moment == "correction" and belief.normalized_entropy() >= self.threshold
 
     def choose(
         self,
@@ -99,6 +112,10 @@ class EigGate:
         if not self.cost >= 0:
             raise ValueError(f"cost must be >= 0 nats, got {self.cost!r}")
 
+    def considers(self, belief: Belief, moment: Moment) -> bool:
+        # No question can gain more than the entropy of the belief.
+        return belief.entropy() > self.cost
+
     def choose(
         self,
         belief: Belief,
@@ -116,6 +133,9 @@ class RandomQuestion:
     """Baseline: after every correction, a question drawn uniformly from the candidates."""
 
     name: str = "random"
+
+    def considers(self, belief: Belief, moment: Moment) -> bool:
+        return moment == "correction"
 
     def choose(
         self,
