@@ -86,6 +86,84 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _chat(args: argparse.Namespace) -> int:
+    """The service's loop in the terminal: same turns, same parser, same log."""
+    import uuid
+
+    import inference as inf
+    from dialogue import turns
+    from dialogue.language import Language
+    from dialogue.session import Session, SessionError, SessionSettings, creation_event
+    from dialogue.store import EventStore
+
+    domain = inf.load_domain(args.domain)
+    if args.no_model:
+        language = Language(None)
+    else:
+        from dialogue.model_transformers import load_model
+
+        print("loading the language model...", flush=True)
+        language = Language(load_model())
+    settings = SessionSettings(policy=args.policy, cost=args.cost)
+    first = creation_event(domain, settings)
+    session = Session.replay(uuid.uuid4().hex, [first])
+    first.belief = session.last_belief
+    store = EventStore(args.database) if args.database else None
+    turn = turns.begin(session)
+    if store is not None:
+        store.create(session.id, None, domain.name, [first, *turn.events])
+    print(f"Session {session.id} on {domain.name}. Type 'quit' to stop, 'belief' to see it.")
+    while True:
+        for reply in turn.replies:
+            print(f"robot> {reply.text}")
+        session = turn.session
+        if session.done:
+            return 0
+        try:
+            text = input("you> ").strip()
+        except EOFError:
+            print()
+            return 0
+        if text in ("quit", "exit"):
+            return 0
+        if text == "belief":
+            from dialogue.session import belief_summary
+
+            for name, p in belief_summary(session.belief)["bars"]:
+                print(f"  {p:6.3f}  {name}")
+            turn = turns.Turn(session)
+            continue
+        try:
+            turn = turns.chat(session, text, language)
+        except (SessionError, inf.InferenceError) as exc:
+            print(f"robot> I can't do that: {exc}")
+            turn = turns.Turn(session)
+            continue
+        if store is not None and turn.events:
+            store.append(session.id, turn.events, session.seq)
+
+
+def _hash_key(args: argparse.Namespace) -> int:
+    from dialogue.security import hash_key
+
+    print(hash_key(args.key))
+    return 0
+
+
+def _eval(args: argparse.Namespace, rest: list[str]) -> int:
+    if args.what != "parse":
+        raise ValueError(f"unknown evaluation {args.what!r}; try 'clarify eval parse'")
+    from evals.parse_eval import main as parse_main
+
+    return parse_main(rest)
+
+
+def _experiment(args: argparse.Namespace, rest: list[str]) -> int:
+    from evals.experiment import main as experiment_main
+
+    return experiment_main(rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clarify", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -120,16 +198,43 @@ def build_parser() -> argparse.ArgumentParser:
                        help="grounding-only parsing and template questions (no language model)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=_serve)
+
+    chat = sub.add_parser("chat", help="an interactive session in the terminal")
+    chat.add_argument("--domain", default="dishwasher")
+    chat.add_argument("--policy", default="eig",
+                      choices=["never", "always", "entropy", "eig", "random"])
+    chat.add_argument("--cost", type=float, default=0.15)
+    chat.add_argument("--database", default=None, help="keep the log in this SQLAlchemy URL")
+    chat.add_argument("--no-model", action="store_true")
+    chat.set_defaults(run=_chat)
+
+    key = sub.add_parser("hash-key", help="print the SHA-256 hash to configure an API key with")
+    key.add_argument("key")
+    key.set_defaults(run=_hash_key)
+
+    ev = sub.add_parser("eval", help="offline evaluations (clarify eval parse --help)",
+                        add_help=False)
+    ev.add_argument("what", choices=["parse"])
+    ev.set_defaults(run_rest=_eval)
+
+    exp = sub.add_parser("experiment", help="the paper's experiment grid "
+                                            "(clarify experiment --help)", add_help=False)
+    exp.set_defaults(run_rest=_experiment)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, rest = parser.parse_known_args(argv)
     from inference import InferenceError
 
     try:
-        result: Any = args.run(args)
+        if hasattr(args, "run_rest"):
+            result: Any = args.run_rest(args, rest)
+        elif rest:
+            parser.error(f"unrecognized arguments: {' '.join(rest)}")
+        else:
+            result = args.run(args)
     except (InferenceError, ValueError, OSError) as exc:
         print(f"clarify: error: {exc}", file=sys.stderr)
         return 2
