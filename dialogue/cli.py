@@ -80,8 +80,10 @@ def _serve(args: argparse.Namespace) -> int:
         overrides["load_model"] = False
     settings = Settings(**overrides)
     app = create_app(settings)
-    print(f"Clarify on http://{settings.host}:{settings.port}/ (database {settings.database_url})",
-          flush=True)
+    print(
+        f"Clarify on http://{settings.host}:{settings.port}/ (database {settings.database_url})",
+        flush=True,
+    )
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
     return 0
 
@@ -191,18 +193,25 @@ def build_parser() -> argparse.ArgumentParser:
     serve = sub.add_parser("serve", help="run the REST service and the web page")
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--database", default=None,
-                       help="SQLAlchemy URL (default: sqlite:///clarify.db in the working dir)")
+    serve.add_argument(
+        "--database",
+        default=None,
+        help="SQLAlchemy URL (default: sqlite:///clarify.db in the working dir)",
+    )
     serve.add_argument("--domains", default=None, help="a folder of extra domain files")
-    serve.add_argument("--no-model", action="store_true",
-                       help="grounding-only parsing and template questions (no language model)")
+    serve.add_argument(
+        "--no-model",
+        action="store_true",
+        help="grounding-only parsing and template questions (no language model)",
+    )
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=_serve)
 
     chat = sub.add_parser("chat", help="an interactive session in the terminal")
     chat.add_argument("--domain", default="dishwasher")
-    chat.add_argument("--policy", default="eig",
-                      choices=["never", "always", "entropy", "eig", "random"])
+    chat.add_argument(
+        "--policy", default="eig", choices=["never", "always", "entropy", "eig", "random"]
+    )
     chat.add_argument("--cost", type=float, default=0.15)
     chat.add_argument("--database", default=None, help="keep the log in this SQLAlchemy URL")
     chat.add_argument("--no-model", action="store_true")
@@ -212,13 +221,15 @@ def build_parser() -> argparse.ArgumentParser:
     key.add_argument("key")
     key.set_defaults(run=_hash_key)
 
-    ev = sub.add_parser("eval", help="offline evaluations (clarify eval parse --help)",
-                        add_help=False)
+    ev = sub.add_parser(
+        "eval", help="offline evaluations (clarify eval parse --help)", add_help=False
+    )
     ev.add_argument("what", choices=["parse"])
     ev.set_defaults(run_rest=_eval)
 
-    exp = sub.add_parser("experiment", help="the paper's experiment grid "
-                                            "(clarify experiment --help)", add_help=False)
+    exp = sub.add_parser(
+        "experiment", help="the paper's experiment grid (clarify experiment --help)", add_help=False
+    )
     exp.set_defaults(run_rest=_experiment)
     return parser
 

@@ -24,8 +24,9 @@ from inference.evidence import Question
 class Language:
     """Phrasing and parsing with a model, or templates and grounding alone when `model` is None."""
 
-    def __init__(self, model: LanguageModel | None, *, phrase_with_model: bool = True,
-                 concurrency: int = 1) -> None:
+    def __init__(
+        self, model: LanguageModel | None, *, phrase_with_model: bool = True, concurrency: int = 1
+    ) -> None:
         self.model = model
         # Bounds how many requests use the model at once; the rest wait in their worker thread.
         self._slots = threading.BoundedSemaphore(concurrency)

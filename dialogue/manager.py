@@ -40,8 +40,9 @@ class NotReadyError(SessionError):
 
 
 class SessionManager:
-    def __init__(self, store: EventStore, *, domains_dir: Path | None = None,
-                 cache_size: int = 256) -> None:
+    def __init__(
+        self, store: EventStore, *, domains_dir: Path | None = None, cache_size: int = 256
+    ) -> None:
         self.store = store
         self.domains_dir = domains_dir
         self.language: Language | None = None
@@ -71,9 +72,15 @@ class SessionManager:
         dirs = [self.domains_dir] if self.domains_dir else []
         return inf.load_domain(spec, extra_dirs=dirs)
 
-    async def create(self, owner: str | None, domain: inf.Domain, settings: SessionSettings,
-                     order: list[str] | None, idem: tuple[str, str, int] | None = None,
-                     render: Callable[[Turn], str] | None = None) -> Turn:
+    async def create(
+        self,
+        owner: str | None,
+        domain: inf.Domain,
+        settings: SessionSettings,
+        order: list[str] | None,
+        idem: tuple[str, str, int] | None = None,
+        render: Callable[[Turn], str] | None = None,
+    ) -> Turn:
         session_id = uuid.uuid4().hex
         first = creation_event(domain, settings, tuple(order) if order is not None else None)
         first.created_at = time.time()
@@ -83,7 +90,8 @@ class SessionManager:
         events = [first, *turn.events]
         stored = _idem_tuple(idem, render, turn)
         await anyio.to_thread.run_sync(
-            lambda: self.store.create(session_id, owner, domain.name, events, stored))
+            lambda: self.store.create(session_id, owner, domain.name, events, stored)
+        )
         self._remember(turn.session, owner)
         return turn
 
@@ -103,8 +111,7 @@ class SessionManager:
             raise NotFoundError(f"no session {session_id!r}")
         return session
 
-    async def events(self, session_id: str, owner: str | None, admin: bool = False
-                     ) -> list[Event]:
+    async def events(self, session_id: str, owner: str | None, admin: bool = False) -> list[Event]:
         await self.get(session_id, owner, admin)
         return await anyio.to_thread.run_sync(self.store.events, session_id)
 
@@ -117,9 +124,15 @@ class SessionManager:
 
     # ------------------------------------------------------------------ turns
 
-    async def run(self, session_id: str, owner: str | None, fn: TurnFn, admin: bool = False,
-                  idem: tuple[str, str, int] | None = None,
-                  render: Callable[[Turn], str] | None = None) -> Turn:
+    async def run(
+        self,
+        session_id: str,
+        owner: str | None,
+        fn: TurnFn,
+        admin: bool = False,
+        idem: tuple[str, str, int] | None = None,
+        render: Callable[[Turn], str] | None = None,
+    ) -> Turn:
         """Apply one request to a session: compute, store in one transaction, then swap in."""
         language = self.require_language()
         async with self._lock(session_id):
@@ -129,10 +142,10 @@ class SessionManager:
             try:
                 if turn.events:
                     await anyio.to_thread.run_sync(
-                        lambda: self.store.append(session_id, turn.events, session.seq, stored))
+                        lambda: self.store.append(session_id, turn.events, session.seq, stored)
+                    )
                 elif stored is not None:
-                    await anyio.to_thread.run_sync(
-                        lambda: self.store.remember_response(*stored))
+                    await anyio.to_thread.run_sync(lambda: self.store.remember_response(*stored))
             except SequenceConflict:
                 # Another process wrote to this session: forget our copy so the next request
                 # replays the log, and let the client retry.
@@ -163,8 +176,9 @@ class SessionManager:
                     self._locks.pop(old, None)
 
 
-def _idem_tuple(idem: tuple[str, str, int] | None, render: Callable[[Turn], str] | None,
-                turn: Turn) -> tuple[str, str, int, str] | None:
+def _idem_tuple(
+    idem: tuple[str, str, int] | None, render: Callable[[Turn], str] | None, turn: Turn
+) -> tuple[str, str, int, str] | None:
     if idem is None or render is None:
         return None
     key, request_hash, status = idem

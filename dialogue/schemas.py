@@ -30,11 +30,13 @@ class UserModelIn(Strict):
 
 class SessionCreate(Strict):
     domain: Name | dict[str, Any] = Field(
-        description="a shipped domain's name, or an inline domain object")
+        description="a shipped domain's name, or an inline domain object"
+    )
     policy: PolicyIn = PolicyIn()
     user_model: UserModelIn = UserModelIn()
-    objects: list[Name] | None = Field(default=None, max_length=1000,
-                                       description="the order of objects to place")
+    objects: list[Name] | None = Field(
+        default=None, max_length=1000, description="the order of objects to place"
+    )
 
 
 class MessageIn(Strict):
@@ -185,10 +187,15 @@ class ErrorOut(BaseModel):
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorOut, "description": text} for code, text in [
-        (400, "the body could not be read"), (401, "missing or wrong API key"), (404, "unknown session or object"),
+    code: {"model": ErrorOut, "description": text}
+    for code, text in [
+        (400, "the body could not be read"),
+        (401, "missing or wrong API key"),
+        (404, "unknown session or object"),
         (409, "the request does not fit the session's state, or is still in flight"),
-        (413, "request body too large"), (422, "invalid request"),
+        (413, "request body too large"),
+        (422, "invalid request"),
         (429, "rate limit exceeded (see Retry-After)"),
-        (503, "not ready or overloaded (see Retry-After)")]
+        (503, "not ready or overloaded (see Retry-After)"),
+    ]
 }

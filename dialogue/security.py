@@ -39,8 +39,9 @@ def _parse_entries(entries: Iterable[str], admin: bool) -> list[tuple[str, bytes
             raise ConfigurationError(f"API key entry {entry[:12]!r}... must be NAME=SHA256HEX")
         digest = digest.strip().lower()
         if len(digest) != 64 or any(c not in "0123456789abcdef" for c in digest):
-            raise ConfigurationError(f"API key {name!r}: the hash must be 64 hex digits "
-                                     "(run `clarify hash-key KEY`)")
+            raise ConfigurationError(
+                f"API key {name!r}: the hash must be 64 hex digits (run `clarify hash-key KEY`)"
+            )
         out.append((name.strip(), bytes.fromhex(digest), admin))
     return out
 
@@ -72,8 +73,10 @@ def check_bind(host: str, keys: KeyRing) -> None:
     """Refuse to serve beyond loopback without keys."""
     if keys.enabled or is_loopback(host):
         return
-    raise ConfigurationError(f"refusing to listen on {host!r} without API keys: set "
-                             "CLARIFY_API_KEYS, or bind to 127.0.0.1 for local use")
+    raise ConfigurationError(
+        f"refusing to listen on {host!r} without API keys: set "
+        "CLARIFY_API_KEYS, or bind to 127.0.0.1 for local use"
+    )
 
 
 def is_loopback(host: str) -> bool:
@@ -90,8 +93,9 @@ class RateLimiter:
 
     def __init__(self, rate: float, burst: int, max_clients: int = 10_000) -> None:
         if rate <= 0 or burst < 1:
-            raise ConfigurationError(f"rate limit needs rate > 0 and burst >= 1, got {rate}, "
-                                     f"{burst}")
+            raise ConfigurationError(
+                f"rate limit needs rate > 0 and burst >= 1, got {rate}, {burst}"
+            )
         self.rate = rate
         self.burst = burst
         self._buckets: dict[str, tuple[float, float]] = {}

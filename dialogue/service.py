@@ -20,11 +20,11 @@ from typing import Annotated, Any
 
 from fastapi import Body, Depends, FastAPI, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
-from fastapi.routing import APIRoute
-from starlette.exceptions import HTTPException as StarletteHTTPException
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import inference as inf
@@ -47,8 +47,11 @@ def _load_language(app: FastAPI, settings: Settings) -> None:
             from dialogue.model_transformers import load_model
 
             model = load_model(threads=settings.model_threads)
-            language = Language(model, phrase_with_model=settings.phrase_with_model,
-                                concurrency=settings.model_concurrency)
+            language = Language(
+                model,
+                phrase_with_model=settings.phrase_with_model,
+                concurrency=settings.model_concurrency,
+            )
         else:
             language = Language(None)
         app.state.manager.language = language
@@ -58,16 +61,21 @@ def _load_language(app: FastAPI, settings: Settings) -> None:
         log.exception("loading the language model failed")
 
 
-def create_app(settings: Settings | None = None, *, language: Language | None = None,
-               model_loader: Callable[[FastAPI, Settings], None] = _load_language) -> FastAPI:
+def create_app(
+    settings: Settings | None = None,
+    *,
+    language: Language | None = None,
+    model_loader: Callable[[FastAPI, Settings], None] = _load_language,
+) -> FastAPI:
     """The ASGI app. `language` injects a ready Language (tests); otherwise it loads in the
     background according to `settings`."""
     config = settings or get_settings()
     keys = KeyRing(*config.key_entries())
     check_bind(config.host, keys)
     if not keys.enabled:
-        log.warning("auth is off: no API keys are configured and the server is bound to %s",
-                    config.host)
+        log.warning(
+            "auth is off: no API keys are configured and the server is bound to %s", config.host
+        )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -75,29 +83,41 @@ def create_app(settings: Settings | None = None, *, language: Language | None = 
         app.state.settings = config
         app.state.store = store
         app.state.load_error = None
-        app.state.manager = SessionManager(store, domains_dir=config.domains_dir,
-                                           cache_size=config.session_cache_size)
+        app.state.manager = SessionManager(
+            store, domains_dir=config.domains_dir, cache_size=config.session_cache_size
+        )
         if language is not None:
             app.state.manager.language = language
         else:
-            threading.Thread(target=model_loader, args=(app, config), daemon=True,
-                             name="model-loader").start()
+            threading.Thread(
+                target=model_loader, args=(app, config), daemon=True, name="model-loader"
+            ).start()
         yield
         store.close()
 
-    app = FastAPI(title="Clarify", version="0.1.0", lifespan=lifespan,
-                  responses=schemas.ERROR_RESPONSES,
-                  description="Learn where a person wants things put from their corrections, "
-                              "and ask when unsure why.")
+    app = FastAPI(
+        title="Clarify",
+        version="0.1.0",
+        lifespan=lifespan,
+        responses=schemas.ERROR_RESPONSES,
+        description="Learn where a person wants things put from their corrections, "
+        "and ask when unsure why.",
+    )
     if config.cors_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=config.cors_origins,
-                           allow_methods=["GET", "POST", "DELETE"],
-                           allow_headers=["Content-Type", "Authorization", "Idempotency-Key"])
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=config.cors_origins,
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Content-Type", "Authorization", "Idempotency-Key"],
+        )
     app.state.in_flight_keys = set()
-    app.add_middleware(GuardMiddleware, keys=keys,  # type: ignore[arg-type]
-                       limiter=RateLimiter(config.rate_limit_per_second,
-                                           config.rate_limit_burst),
-                       max_body=config.max_body_bytes, max_in_flight=config.max_in_flight)
+    app.add_middleware(
+        GuardMiddleware,
+        keys=keys,  # type: ignore[arg-type]
+        limiter=RateLimiter(config.rate_limit_per_second, config.rate_limit_burst),
+        max_body=config.max_body_bytes,
+        max_in_flight=config.max_in_flight,
+    )
     _install_routes(app)
     for exc_type in (DialogueError, inf.InferenceError, ValueError):
         app.add_exception_handler(exc_type, _error_response)  # type: ignore[arg-type]
@@ -139,27 +159,38 @@ async def _validation_response(request: Request, exc: RequestValidationError) ->
     parts = []
     for error in exc.errors():
         where = ".".join(str(x) for x in error.get("loc", ()) if x != "body")
-        parts.append(f"{where}: {error.get('msg', 'invalid')}" if where else
-                     str(error.get("msg", "invalid")))
+        parts.append(
+            f"{where}: {error.get('msg', 'invalid')}" if where else str(error.get("msg", "invalid"))
+        )
     return JSONResponse({"detail": "; ".join(parts) or "invalid request"}, status_code=422)
 
 
 async def _method_not_allowed(request: Request, exc: StarletteHTTPException) -> Response:
     """405 with an Allow header naming every method of the path, not just one route's."""
     if exc.status_code != 405:
-        return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+        return JSONResponse(
+            {"detail": str(exc.detail)},
+            status_code=exc.status_code,
+            headers=getattr(exc, "headers", None),
+        )
     methods: set[str] = set()
     for route in request.app.routes:
         if isinstance(route, APIRoute) and route.path_regex.match(request.url.path):
             methods |= route.methods or set()
-    return JSONResponse({"detail": "Method Not Allowed"}, status_code=405,
-                        headers={"Allow": ", ".join(sorted(methods))})
+    return JSONResponse(
+        {"detail": "Method Not Allowed"},
+        status_code=405,
+        headers={"Allow": ", ".join(sorted(methods))},
+    )
 
 
 async def _replay_response(request: Request, exc: Replay) -> Response:
-    return Response(exc.body, status_code=exc.status, media_type="application/json",
-                    headers={"Idempotent-Replayed": "true"})
+    return Response(
+        exc.body,
+        status_code=exc.status,
+        media_type="application/json",
+        headers={"Idempotent-Replayed": "true"},
+    )
 
 
 class GuardMiddleware:
@@ -169,8 +200,15 @@ class GuardMiddleware:
     overloaded server answers 503 with Retry-After instead of queueing without bound.
     """
 
-    def __init__(self, app: ASGIApp, *, keys: KeyRing, limiter: RateLimiter, max_body: int,
-                 max_in_flight: int) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        *,
+        keys: KeyRing,
+        limiter: RateLimiter,
+        max_body: int,
+        max_in_flight: int,
+    ) -> None:
         self.app = app
         self.keys = keys
         self.limiter = limiter
@@ -182,8 +220,9 @@ class GuardMiddleware:
         if scope["type"] != "http" or not scope["path"].startswith("/v1"):
             await self.app(scope, receive, send)
             return
-        headers = {k.decode("latin-1").lower(): v.decode("latin-1")
-                   for k, v in scope.get("headers", [])}
+        headers = {
+            k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])
+        }
         state = scope.setdefault("state", {})
         if self.keys.enabled:
             presented = headers.get("x-api-key")
@@ -192,8 +231,12 @@ class GuardMiddleware:
                 presented = auth[7:].strip()
             principal = self.keys.authenticate(presented)
             if principal is None:
-                await _send_json(send, 401, {"detail": "a valid API key is required"},
-                                 {"WWW-Authenticate": "Bearer"})
+                await _send_json(
+                    send,
+                    401,
+                    {"detail": "a valid API key is required"},
+                    {"WWW-Authenticate": "Bearer"},
+                )
                 return
             state["owner"], state["admin"] = principal.name, principal.admin
             client = f"key:{principal.name}"
@@ -201,16 +244,21 @@ class GuardMiddleware:
             client = f"ip:{(scope.get('client') or ('local', 0))[0]}"
         wait = self.limiter.acquire(client)
         if wait > 0:
-            await _send_json(send, 429, {"detail": "rate limit exceeded"},
-                             {"Retry-After": str(max(1, math.ceil(wait)))})
+            await _send_json(
+                send,
+                429,
+                {"detail": "rate limit exceeded"},
+                {"Retry-After": str(max(1, math.ceil(wait)))},
+            )
             return
         length = headers.get("content-length")
         if length is not None and (not length.isdigit() or int(length) > self.max_body):
             await _send_json(send, 413, {"detail": f"request body over {self.max_body} bytes"})
             return
         if self.in_flight >= self.max_in_flight:
-            await _send_json(send, 503, {"detail": "the server is busy; retry shortly"},
-                             {"Retry-After": "1"})
+            await _send_json(
+                send, 503, {"detail": "the server is busy; retry shortly"}, {"Retry-After": "1"}
+            )
             return
         received = 0
 
@@ -236,8 +284,9 @@ class BodyTooLarge(Exception):  # noqa: N818
     pass
 
 
-async def _send_json(send: Send, status: int, body: dict[str, Any],
-                     headers: dict[str, str] | None = None) -> None:
+async def _send_json(
+    send: Send, status: int, body: dict[str, Any], headers: dict[str, str] | None = None
+) -> None:
     payload = json.dumps(body).encode()
     raw = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode())]
     raw += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
@@ -267,6 +316,8 @@ def get_admin(request: Request) -> bool:
 
 
 AdminDep = Annotated[bool, Depends(get_admin)]
+
+
 @dataclass(frozen=True, slots=True)
 class Idempotency:
     key: str
@@ -276,8 +327,9 @@ class Idempotency:
         return self.key, self.request_hash, status
 
 
-async def get_idempotency(request: Request, manager: ManagerDep,
-                          owner: OwnerDep) -> AsyncIterator[Idempotency | None]:
+async def get_idempotency(
+    request: Request, manager: ManagerDep, owner: OwnerDep
+) -> AsyncIterator[Idempotency | None]:
     """Same key and body: the stored response again; other body: 422; still running: 409."""
     key = request.headers.get("idempotency-key")
     if key is None:
@@ -286,8 +338,9 @@ async def get_idempotency(request: Request, manager: ManagerDep,
     if not 1 <= len(key) <= 200 or not key.isprintable():
         raise SessionError("Idempotency-Key must be 1 to 200 printable characters")
     body = await request.body()
-    digest = hashlib.sha256(request.method.encode() + b" " + request.url.path.encode() + b"\n"
-                            + body).hexdigest()
+    digest = hashlib.sha256(
+        request.method.encode() + b" " + request.url.path.encode() + b"\n" + body
+    ).hexdigest()
     scoped = f"{owner or '-'}:{key}"
     import anyio
 
@@ -318,8 +371,12 @@ def _install_routes(app: FastAPI) -> None:
     async def health() -> dict[str, str]:
         return {"status": "ok"}
 
-    @app.get("/ready", response_model=schemas.ReadyOut, tags=["ops"],
-             responses={503: {"model": schemas.ReadyOut}})
+    @app.get(
+        "/ready",
+        response_model=schemas.ReadyOut,
+        tags=["ops"],
+        responses={503: {"model": schemas.ReadyOut}},
+    )
     async def ready(request: Request, manager: ManagerDep) -> Any:
         import anyio
 
@@ -337,80 +394,118 @@ def _install_routes(app: FastAPI) -> None:
     async def domains() -> list[str]:
         return inf.shipped_domain_names()
 
-    @app.post("/v1/sessions", status_code=201, response_model=schemas.TurnOut,
-              tags=["sessions"])
-    async def create_session(body: schemas.SessionCreate, manager: ManagerDep,
-                             owner: OwnerDep, idem: IdempotencyDep) -> schemas.TurnOut:
+    @app.post("/v1/sessions", status_code=201, response_model=schemas.TurnOut, tags=["sessions"])
+    async def create_session(
+        body: schemas.SessionCreate, manager: ManagerDep, owner: OwnerDep, idem: IdempotencyDep
+    ) -> schemas.TurnOut:
         domain = manager.resolve_domain(body.domain)
         settings = SessionSettings(
-            policy=body.policy.name, cost=body.policy.cost, threshold=body.policy.threshold,
-            beta=body.user_model.beta, alpha=body.user_model.alpha,
+            policy=body.policy.name,
+            cost=body.policy.cost,
+            threshold=body.policy.threshold,
+            beta=body.user_model.beta,
+            alpha=body.user_model.alpha,
             epsilon=body.user_model.epsilon,
-            feature_likelihood=body.user_model.feature_likelihood)
-        turn = await manager.create(owner, domain, settings, body.objects,
-                                    idem.stored(201) if idem else None, _render)
+            feature_likelihood=body.user_model.feature_likelihood,
+        )
+        turn = await manager.create(
+            owner, domain, settings, body.objects, idem.stored(201) if idem else None, _render
+        )
         return views.turn_out(turn)
 
     @app.get("/v1/sessions", response_model=list[schemas.SessionSummaryOut], tags=["sessions"])
-    async def list_sessions(manager: ManagerDep, owner: OwnerDep, admin: AdminDep,
-                            limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                            offset: Annotated[int, Query(ge=0, le=10**9)] = 0
-                            ) -> list[schemas.SessionSummaryOut]:
+    async def list_sessions(
+        manager: ManagerDep,
+        owner: OwnerDep,
+        admin: AdminDep,
+        limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+        offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    ) -> list[schemas.SessionSummaryOut]:
         import anyio
 
         rows = await anyio.to_thread.run_sync(
-            lambda: manager.store.list_sessions(owner, admin, limit, offset))
-        return [schemas.SessionSummaryOut(id=r.id, domain=r.domain, created_at=r.created_at,
-                                          event_count=r.event_count) for r in rows]
+            lambda: manager.store.list_sessions(owner, admin, limit, offset)
+        )
+        return [
+            schemas.SessionSummaryOut(
+                id=r.id, domain=r.domain, created_at=r.created_at, event_count=r.event_count
+            )
+            for r in rows
+        ]
 
     @app.get("/v1/sessions/{session_id}", response_model=schemas.SessionOut, tags=["sessions"])
-    async def get_session(session_id: str, manager: ManagerDep, owner: OwnerDep,
-                          admin: AdminDep) -> schemas.SessionOut:
+    async def get_session(
+        session_id: str, manager: ManagerDep, owner: OwnerDep, admin: AdminDep
+    ) -> schemas.SessionOut:
         return views.session_out(await manager.get(session_id, owner, admin))
 
     @app.delete("/v1/sessions/{session_id}", status_code=204, tags=["sessions"])
-    async def delete_session(session_id: str, manager: ManagerDep, owner: OwnerDep,
-                             admin: AdminDep, idem: IdempotencyDep) -> Response:
+    async def delete_session(
+        session_id: str, manager: ManagerDep, owner: OwnerDep, admin: AdminDep, idem: IdempotencyDep
+    ) -> Response:
         import anyio
 
         await manager.delete(session_id, owner, admin)
         if idem is not None:
             await anyio.to_thread.run_sync(
-                lambda: manager.store.remember_response(idem.key, idem.request_hash, 204, ""))
+                lambda: manager.store.remember_response(idem.key, idem.request_hash, 204, "")
+            )
         return Response(status_code=204)
 
-    @app.post("/v1/sessions/{session_id}/messages", response_model=schemas.TurnOut,
-              tags=["chat"])
-    async def post_message(session_id: str, body: schemas.MessageIn, manager: ManagerDep,
-                           owner: OwnerDep, admin: AdminDep,
-                           idem: IdempotencyDep) -> schemas.TurnOut:
-        turn = await manager.run(session_id, owner,
-                                 lambda s, lang: turns.chat(s, body.text, lang), admin,
-                                 idem.stored(200) if idem else None, _render)
+    @app.post("/v1/sessions/{session_id}/messages", response_model=schemas.TurnOut, tags=["chat"])
+    async def post_message(
+        session_id: str,
+        body: schemas.MessageIn,
+        manager: ManagerDep,
+        owner: OwnerDep,
+        admin: AdminDep,
+        idem: IdempotencyDep,
+    ) -> schemas.TurnOut:
+        turn = await manager.run(
+            session_id,
+            owner,
+            lambda s, lang: turns.chat(s, body.text, lang),
+            admin,
+            idem.stored(200) if idem else None,
+            _render,
+        )
         return views.turn_out(turn)
 
-    @app.post("/v1/sessions/{session_id}/observations", response_model=schemas.TurnOut,
-              tags=["robot"])
-    async def post_observation(session_id: str,
-                               body: Annotated[schemas.Observation, Body()],
-                               manager: ManagerDep, owner: OwnerDep, admin: AdminDep,
-                               idem: IdempotencyDep) -> schemas.TurnOut:
+    @app.post(
+        "/v1/sessions/{session_id}/observations", response_model=schemas.TurnOut, tags=["robot"]
+    )
+    async def post_observation(
+        session_id: str,
+        body: Annotated[schemas.Observation, Body()],
+        manager: ManagerDep,
+        owner: OwnerDep,
+        admin: AdminDep,
+        idem: IdempotencyDep,
+    ) -> schemas.TurnOut:
         def apply(s: Any, lang: Language) -> turns.Turn:
             if isinstance(body, schemas.StateIn):
                 return turns.observe_state(s, body.placements, lang)
             location = body.location if isinstance(body, schemas.CorrectionIn) else None
             return turns.observe(s, body.kind, body.object, location, lang)
 
-        return views.turn_out(await manager.run(session_id, owner, apply, admin,
-                                                idem.stored(200) if idem else None, _render))
+        return views.turn_out(
+            await manager.run(
+                session_id, owner, apply, admin, idem.stored(200) if idem else None, _render
+            )
+        )
 
-    @app.post("/v1/sessions/{session_id}/answers", response_model=schemas.TurnOut,
-              tags=["robot"])
-    async def post_answer(session_id: str, body: schemas.AnswerIn, manager: ManagerDep,
-                          owner: OwnerDep, admin: AdminDep,
-                          idem: IdempotencyDep) -> schemas.TurnOut:
-        given = [k for k in ("features", "answer", "location", "text")
-                 if getattr(body, k) is not None]
+    @app.post("/v1/sessions/{session_id}/answers", response_model=schemas.TurnOut, tags=["robot"])
+    async def post_answer(
+        session_id: str,
+        body: schemas.AnswerIn,
+        manager: ManagerDep,
+        owner: OwnerDep,
+        admin: AdminDep,
+        idem: IdempotencyDep,
+    ) -> schemas.TurnOut:
+        given = [
+            k for k in ("features", "answer", "location", "text") if getattr(body, k) is not None
+        ]
         if len(given) != 1:
             raise SessionError("give exactly one of features, answer, location or text")
 
@@ -424,26 +519,43 @@ def _install_routes(app: FastAPI) -> None:
                 value = body.answer if body.answer is not None else body.location
             return turns.answer_structured(s, value, lang)
 
-        return views.turn_out(await manager.run(session_id, owner, apply, admin,
-                                                idem.stored(200) if idem else None, _render))
+        return views.turn_out(
+            await manager.run(
+                session_id, owner, apply, admin, idem.stored(200) if idem else None, _render
+            )
+        )
 
-    @app.get("/v1/sessions/{session_id}/proposal", response_model=schemas.ProposalDetailOut,
-             tags=["robot"])
-    async def get_proposal(session_id: str, manager: ManagerDep, owner: OwnerDep,
-                           admin: AdminDep) -> schemas.ProposalDetailOut:
+    @app.get(
+        "/v1/sessions/{session_id}/proposal",
+        response_model=schemas.ProposalDetailOut,
+        tags=["robot"],
+    )
+    async def get_proposal(
+        session_id: str, manager: ManagerDep, owner: OwnerDep, admin: AdminDep
+    ) -> schemas.ProposalDetailOut:
         session = await manager.get(session_id, owner, admin)
         if session.proposal is None:
             raise SessionError("nothing is proposed now", 409)
         obj, loc = session.proposal
-        return schemas.ProposalDetailOut(object=obj, location=loc,
-                                         label=session.domain.location(loc).label,
-                                         distribution=session.belief.location_distribution(obj))
+        return schemas.ProposalDetailOut(
+            object=obj,
+            location=loc,
+            label=session.domain.location(loc).label,
+            distribution=session.belief.location_distribution(obj),
+        )
 
-    @app.get("/v1/sessions/{session_id}/questions",
-             response_model=list[schemas.RankedQuestionOut], tags=["robot"])
-    async def get_questions(session_id: str, manager: ManagerDep, owner: OwnerDep,
-                            admin: AdminDep, object: str | None = None
-                            ) -> list[schemas.RankedQuestionOut]:
+    @app.get(
+        "/v1/sessions/{session_id}/questions",
+        response_model=list[schemas.RankedQuestionOut],
+        tags=["robot"],
+    )
+    async def get_questions(
+        session_id: str,
+        manager: ManagerDep,
+        owner: OwnerDep,
+        admin: AdminDep,
+        object: str | None = None,
+    ) -> list[schemas.RankedQuestionOut]:
         from inference.simulate import question_to_json
 
         session = await manager.get(session_id, owner, admin)
@@ -451,20 +563,29 @@ def _install_routes(app: FastAPI) -> None:
         if target is None:
             return []
         turns.require_object(session, target)
-        return [schemas.RankedQuestionOut(kind=q.question.kind,
-                                          structured=question_to_json(q.question), gain=q.gain)
-                for q in session.ranked_questions(target)]
+        return [
+            schemas.RankedQuestionOut(
+                kind=q.question.kind, structured=question_to_json(q.question), gain=q.gain
+            )
+            for q in session.ranked_questions(target)
+        ]
 
-    @app.get("/v1/sessions/{session_id}/belief", response_model=schemas.BeliefOut,
-             tags=["robot"])
-    async def get_belief(session_id: str, manager: ManagerDep, owner: OwnerDep,
-                         admin: AdminDep) -> schemas.BeliefOut:
+    @app.get("/v1/sessions/{session_id}/belief", response_model=schemas.BeliefOut, tags=["robot"])
+    async def get_belief(
+        session_id: str, manager: ManagerDep, owner: OwnerDep, admin: AdminDep
+    ) -> schemas.BeliefOut:
         return views.belief_out(await manager.get(session_id, owner, admin), every_object=True)
 
-    @app.get("/v1/sessions/{session_id}/events", response_model=list[schemas.EventOut],
-             tags=["robot"])
-    async def get_events(session_id: str, manager: ManagerDep, owner: OwnerDep,
-                         admin: AdminDep) -> list[schemas.EventOut]:
+    @app.get(
+        "/v1/sessions/{session_id}/events", response_model=list[schemas.EventOut], tags=["robot"]
+    )
+    async def get_events(
+        session_id: str, manager: ManagerDep, owner: OwnerDep, admin: AdminDep
+    ) -> list[schemas.EventOut]:
         events = await manager.events(session_id, owner, admin)
-        return [schemas.EventOut(seq=e.seq, type=e.type, payload=e.payload, belief=e.belief,
-                                 created_at=e.created_at) for e in events]
+        return [
+            schemas.EventOut(
+                seq=e.seq, type=e.type, payload=e.payload, belief=e.belief, created_at=e.created_at
+            )
+            for e in events
+        ]

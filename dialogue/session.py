@@ -73,9 +73,14 @@ class SessionSettings:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "policy": self.policy, "cost": self.cost, "threshold": self.threshold,
-            "beta": self.beta, "alpha": self.alpha, "epsilon": self.epsilon,
-            "feature_likelihood": self.feature_likelihood, "max_reasks": self.max_reasks,
+            "policy": self.policy,
+            "cost": self.cost,
+            "threshold": self.threshold,
+            "beta": self.beta,
+            "alpha": self.alpha,
+            "epsilon": self.epsilon,
+            "feature_likelihood": self.feature_likelihood,
+            "max_reasks": self.max_reasks,
         }
 
 
@@ -120,8 +125,9 @@ def belief_summary(belief: inf.Belief, top: int = 50) -> dict[str, Any]:
 class Session:
     """Working state of one session, rebuilt by replaying its events."""
 
-    def __init__(self, session_id: str, domain: inf.Domain, settings: SessionSettings,
-                 order: tuple[str, ...]) -> None:
+    def __init__(
+        self, session_id: str, domain: inf.Domain, settings: SessionSettings, order: tuple[str, ...]
+    ) -> None:
         self.id = session_id
         self.domain = domain
         self.settings = settings
@@ -180,8 +186,12 @@ class Session:
             answer = answer_from_json(self.pending.question, p["evidence"])
             self.belief = self.belief.observe(answer)
             if p.get("unclear") and p.get("reask"):
-                self.pending = PendingQuestion(self.pending.seq, self.pending.question,
-                                               self.pending.text, self.pending.reasks + 1)
+                self.pending = PendingQuestion(
+                    self.pending.seq,
+                    self.pending.question,
+                    self.pending.text,
+                    self.pending.reasks + 1,
+                )
             else:
                 self.pending = None
         elif event.type == "said":
@@ -213,13 +223,13 @@ class Session:
         return self.next_object is None and self.pending is None and self.proposal is None
 
     def ranked_questions(self, obj: str) -> list[inf.ScoredQuestion]:
-        return inf.rank_questions(self.belief, inf.candidate_questions(self.domain, obj,
-                                                                       self.order))
+        return inf.rank_questions(
+            self.belief, inf.candidate_questions(self.domain, obj, self.order)
+        )
 
     def rng(self) -> np.random.Generator:
         """Deterministic per session and step, so a random policy replays identically."""
-        return np.random.default_rng([int(self.id[:16], 16) if _is_hex(self.id) else 0,
-                                      self.seq])
+        return np.random.default_rng([int(self.id[:16], 16) if _is_hex(self.id) else 0, self.seq])
 
 
 def _is_hex(text: str) -> bool:
@@ -247,8 +257,9 @@ def new_event(session: Session, type_: EventType, payload: dict[str, Any]) -> Ev
     return event
 
 
-def creation_event(domain: inf.Domain, settings: SessionSettings,
-                   order: tuple[str, ...] | None = None) -> Event:
+def creation_event(
+    domain: inf.Domain, settings: SessionSettings, order: tuple[str, ...] | None = None
+) -> Event:
     names = order if order is not None else tuple(o.name for o in domain.objects)
     for name in names:
         try:
@@ -257,12 +268,28 @@ def creation_event(domain: inf.Domain, settings: SessionSettings,
             raise SessionError(f"unknown object {name!r} in the object order") from None
     if len(set(names)) != len(names):
         raise SessionError("the object order names an object twice")
-    return Event(1, "created", {"domain": inf.domain_to_json(domain),
-                                "settings": settings.to_json(), "order": list(names)})
+    return Event(
+        1,
+        "created",
+        {
+            "domain": inf.domain_to_json(domain),
+            "settings": settings.to_json(),
+            "order": list(names),
+        },
+    )
 
 
 __all__ = [
-    "ConflictError", "Event", "NotFoundError", "PendingQuestion", "Session", "SessionError",
-    "SessionSettings", "answer_to_json", "belief_summary", "creation_event", "new_event",
+    "ConflictError",
+    "Event",
+    "NotFoundError",
+    "PendingQuestion",
+    "Session",
+    "SessionError",
+    "SessionSettings",
+    "answer_to_json",
+    "belief_summary",
+    "creation_event",
+    "new_event",
     "question_to_json",
 ]

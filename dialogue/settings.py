@@ -39,6 +39,7 @@ class Settings(BaseSettings):
             return [e.strip() for e in text.split(",") if e.strip()]
 
         return split(self.api_keys), split(self.admin_keys)
+
     default_policy: str = "eig"
     default_cost: float = 0.15
 

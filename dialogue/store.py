@@ -39,7 +39,8 @@ from dialogue.session import Event
 metadata = MetaData()
 
 sessions = Table(
-    "sessions", metadata,
+    "sessions",
+    metadata,
     Column("id", String(64), primary_key=True),
     Column("owner", String(128), nullable=True, index=True),
     Column("domain", String(200), nullable=False),
@@ -48,7 +49,8 @@ sessions = Table(
 )
 
 events = Table(
-    "events", metadata,
+    "events",
+    metadata,
     Column("id", Integer, primary_key=True, autoincrement=True),
     Column("session_id", String(64), ForeignKey("sessions.id"), nullable=False),
     Column("seq", Integer, nullable=False),
@@ -60,7 +62,8 @@ events = Table(
 )
 
 idempotency = Table(
-    "idempotency", metadata,
+    "idempotency",
+    metadata,
     Column("key", String(300), primary_key=True),
     Column("request_hash", String(64), nullable=False),
     Column("status", Integer, nullable=False),
@@ -104,8 +107,7 @@ class EventStore:
         except (SQLAlchemyError, ValueError) as exc:
             raise StoreError(f"cannot open database {url!r}: {exc}") from exc
         if self.engine.dialect.name == "sqlite":
-            event.listen(self.engine, "connect",
-                         lambda conn, _record: _sqlite_pragmas(conn, mode))
+            event.listen(self.engine, "connect", lambda conn, _record: _sqlite_pragmas(conn, mode))
         try:
             metadata.create_all(self.engine)
         except SQLAlchemyError as exc:
@@ -124,30 +126,45 @@ class EventStore:
 
     # -------------------------------------------------------------- writes
 
-    def create(self, session_id: str, owner: str | None, domain: str,
-               new_events: Sequence[Event], idem: tuple[str, str, int, str] | None = None
-               ) -> None:
+    def create(
+        self,
+        session_id: str,
+        owner: str | None,
+        domain: str,
+        new_events: Sequence[Event],
+        idem: tuple[str, str, int, str] | None = None,
+    ) -> None:
         now = time.time()
         try:
             with self.engine.begin() as conn:
-                conn.execute(insert(sessions).values(id=session_id, owner=owner, domain=domain,
-                                                     created_at=now))
+                conn.execute(
+                    insert(sessions).values(
+                        id=session_id, owner=owner, domain=domain, created_at=now
+                    )
+                )
                 self._insert_events(conn, session_id, new_events, now)
                 self._remember(conn, idem, now)
         except SQLAlchemyError as exc:
             raise StoreError(f"cannot create session: {exc}") from exc
 
-    def append(self, session_id: str, new_events: Sequence[Event], after_seq: int,
-               idem: tuple[str, str, int, str] | None = None) -> None:
+    def append(
+        self,
+        session_id: str,
+        new_events: Sequence[Event],
+        after_seq: int,
+        idem: tuple[str, str, int, str] | None = None,
+    ) -> None:
         """Append events that follow `after_seq`; fails whole if anyone else wrote first."""
         now = time.time()
         try:
             with self.engine.begin() as conn:
-                last = conn.execute(select(func.max(events.c.seq)).where(
-                    events.c.session_id == session_id)).scalar_one()
+                last = conn.execute(
+                    select(func.max(events.c.seq)).where(events.c.session_id == session_id)
+                ).scalar_one()
                 if last != after_seq:
-                    raise SequenceConflict(f"session {session_id} is at event {last}, "
-                                           f"not {after_seq}")
+                    raise SequenceConflict(
+                        f"session {session_id} is at event {last}, not {after_seq}"
+                    )
                 self._insert_events(conn, session_id, new_events, now)
                 self._remember(conn, idem, now)
         except IntegrityError as exc:
@@ -157,68 +174,95 @@ class EventStore:
 
     def delete(self, session_id: str) -> bool:
         with self.engine.begin() as conn:
-            result = conn.execute(update(sessions).where(
-                sessions.c.id == session_id, sessions.c.deleted_at.is_(None)
-            ).values(deleted_at=time.time()))
+            result = conn.execute(
+                update(sessions)
+                .where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
+                .values(deleted_at=time.time())
+            )
         return bool(result.rowcount)
 
     @staticmethod
-    def _insert_events(conn: Connection, session_id: str, new_events: Sequence[Event],
-                       now: float) -> None:
+    def _insert_events(
+        conn: Connection, session_id: str, new_events: Sequence[Event], now: float
+    ) -> None:
         if new_events:
-            conn.execute(insert(events), [{
-                "session_id": session_id, "seq": e.seq, "type": e.type,
-                "payload": json.dumps(e.payload, separators=(",", ":")),
-                "belief": json.dumps(e.belief, separators=(",", ":")),
-                "created_at": e.created_at or now,
-            } for e in new_events])
+            conn.execute(
+                insert(events),
+                [
+                    {
+                        "session_id": session_id,
+                        "seq": e.seq,
+                        "type": e.type,
+                        "payload": json.dumps(e.payload, separators=(",", ":")),
+                        "belief": json.dumps(e.belief, separators=(",", ":")),
+                        "created_at": e.created_at or now,
+                    }
+                    for e in new_events
+                ],
+            )
 
     @staticmethod
     def _remember(conn: Connection, idem: tuple[str, str, int, str] | None, now: float) -> None:
         if idem is not None:
             key, request_hash, status, body = idem
-            conn.execute(insert(idempotency).values(key=key, request_hash=request_hash,
-                                                    status=status, response=body,
-                                                    created_at=now))
+            conn.execute(
+                insert(idempotency).values(
+                    key=key, request_hash=request_hash, status=status, response=body, created_at=now
+                )
+            )
 
     # -------------------------------------------------------------- reads
 
     def session(self, session_id: str) -> SessionRow | None:
         with self.engine.connect() as conn:
-            row = conn.execute(select(sessions).where(
-                sessions.c.id == session_id, sessions.c.deleted_at.is_(None))).first()
+            row = conn.execute(
+                select(sessions).where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
+            ).first()
             if row is None:
                 return None
-            count = conn.execute(select(func.count()).where(
-                events.c.session_id == session_id)).scalar_one()
+            count = conn.execute(
+                select(func.count()).where(events.c.session_id == session_id)
+            ).scalar_one()
         return SessionRow(row.id, row.owner, row.domain, row.created_at, int(count))
 
-    def list_sessions(self, owner: str | None, all_owners: bool, limit: int = 100,
-                      offset: int = 0) -> list[SessionRow]:
-        counts = (select(events.c.session_id, func.count().label("n"))
-                  .group_by(events.c.session_id).subquery())
-        query = (select(sessions, counts.c.n).join(counts, counts.c.session_id == sessions.c.id)
-                 .where(sessions.c.deleted_at.is_(None))
-                 .order_by(sessions.c.created_at.desc()).limit(limit).offset(offset))
+    def list_sessions(
+        self, owner: str | None, all_owners: bool, limit: int = 100, offset: int = 0
+    ) -> list[SessionRow]:
+        counts = (
+            select(events.c.session_id, func.count().label("n"))
+            .group_by(events.c.session_id)
+            .subquery()
+        )
+        query = (
+            select(sessions, counts.c.n)
+            .join(counts, counts.c.session_id == sessions.c.id)
+            .where(sessions.c.deleted_at.is_(None))
+            .order_by(sessions.c.created_at.desc())
+            .limit(limit)
+            .offset(offset)
+        )
         if not all_owners:
-            query = query.where(sessions.c.owner.is_(None) if owner is None
-                                else sessions.c.owner == owner)
+            query = query.where(
+                sessions.c.owner.is_(None) if owner is None else sessions.c.owner == owner
+            )
         with self.engine.connect() as conn:
             rows = conn.execute(query).all()
         return [SessionRow(r.id, r.owner, r.domain, r.created_at, int(r.n)) for r in rows]
 
     def events(self, session_id: str) -> list[Event]:
         with self.engine.connect() as conn:
-            rows = conn.execute(select(events).where(events.c.session_id == session_id)
-                                .order_by(events.c.seq)).all()
-        return [Event(r.seq, r.type, json.loads(r.payload), json.loads(r.belief), r.created_at)
-                for r in rows]
+            rows = conn.execute(
+                select(events).where(events.c.session_id == session_id).order_by(events.c.seq)
+            ).all()
+        return [
+            Event(r.seq, r.type, json.loads(r.payload), json.loads(r.belief), r.created_at)
+            for r in rows
+        ]
 
     def stored_response(self, key: str) -> StoredResponse | None:
         with self.engine.connect() as conn:
             row = conn.execute(select(idempotency).where(idempotency.c.key == key)).first()
-        return None if row is None else StoredResponse(row.request_hash, row.status,
-                                                       row.response)
+        return None if row is None else StoredResponse(row.request_hash, row.status, row.response)
 
     def remember_response(self, key: str, request_hash: str, status: int, body: str) -> None:
         """For requests that write no events (kept with the events otherwise)."""

@@ -59,8 +59,14 @@ def begin(session: Session) -> Turn:
 # ---------------------------------------------------------------- feedback on a placement
 
 
-def observe(session: Session, kind: str, obj: str, location: str | None, language: Language,
-            text: str | None = None) -> Turn:
+def observe(
+    session: Session,
+    kind: str,
+    obj: str,
+    location: str | None,
+    language: Language,
+    text: str | None = None,
+) -> Turn:
     """A structured acceptance or correction of `obj` (the proposal, or an object placed before)."""
     turn = Turn(session.copy())
     _feedback(turn, kind, obj, location, text)
@@ -147,9 +153,16 @@ def _after_feedback(turn: Turn, language: Language) -> None:
         return
     gain = next(q.gain for q in ranked if q.question == question)
     phrased = language.phrase(question, s.domain, seed=s.seq)
-    event = turn.emit("asked", {"question": question_to_json(question), "text": phrased.text,
-                                "path": phrased.path, "reason": phrased.reason,
-                                "gain": gain})
+    event = turn.emit(
+        "asked",
+        {
+            "question": question_to_json(question),
+            "text": phrased.text,
+            "path": phrased.path,
+            "reason": phrased.reason,
+            "gain": gain,
+        },
+    )
     turn.replies.append(Reply("question", phrased.text, question_seq=event.seq))
 
 
@@ -162,27 +175,40 @@ def _propose_next(turn: Turn) -> None:
     location = s.belief.best_location(obj)
     turn.emit("proposed", {"object": obj, "location": location})
     label = s.domain.location(location).label
-    turn.replies.append(Reply("proposal", f"I'll put the {obj} on the {label}. Is that right?",
-                              proposal=(obj, location)))
+    turn.replies.append(
+        Reply(
+            "proposal",
+            f"I'll put the {obj} on the {label}. Is that right?",
+            proposal=(obj, location),
+        )
+    )
 
 
 # ---------------------------------------------------------------- answers
 
 
-def answer_structured(session: Session, value: inf.AnswerValue | None, language: Language
-                      ) -> Turn:
+def answer_structured(session: Session, value: inf.AnswerValue | None, language: Language) -> Turn:
     turn = Turn(session.copy())
     pending = _pending(turn.session)
     try:
         answer = inf.Answer(pending.question, value)
         # resolves location ids and answer values against the domain
-        inf.answers.answer_likelihood(turn.session.domain, answer,
-                                      turn.session.settings.user_model())
+        inf.answers.answer_likelihood(
+            turn.session.domain, answer, turn.session.settings.user_model()
+        )
     except inf.InferenceError as exc:
         raise SessionError(str(exc)) from exc
-    turn.emit("answered", {"question_seq": pending.seq, "text": None,
-                           "structured": inf.simulate.answer_value_to_json(value),
-                           "parse": None, "evidence": answer_to_json(answer), "unclear": False})
+    turn.emit(
+        "answered",
+        {
+            "question_seq": pending.seq,
+            "text": None,
+            "structured": inf.simulate.answer_value_to_json(value),
+            "parse": None,
+            "evidence": answer_to_json(answer),
+            "unclear": False,
+        },
+    )
     turn.replies.append(Reply("ack", "Thanks, that helps."))
     _propose_next(turn)
     return turn
@@ -195,23 +221,44 @@ def answer_text(session: Session, text: str, language: Language) -> Turn:
     obj = s.domain.object(pending.question.object)
     asked = asked_for(pending.question, s.domain, pending.text)
     parsed = language.parse(text, asked, ParseContext.from_domain(s.domain, obj))
-    parse_json = {"value": inf.simulate.answer_value_to_json(parsed.value),
-                  "probabilities": [[inf.simulate.answer_value_to_json(v), p]
-                                    for v, p in parsed.probabilities]}
+    parse_json = {
+        "value": inf.simulate.answer_value_to_json(parsed.value),
+        "probabilities": [
+            [inf.simulate.answer_value_to_json(v), p] for v, p in parsed.probabilities
+        ],
+    }
     if parsed.unclear:
         reask = pending.reasks < s.settings.max_reasks
-        turn.emit("answered", {"question_seq": pending.seq, "text": text, "parse": parse_json,
-                               "evidence": {"value": None}, "unclear": True, "reask": reask})
+        turn.emit(
+            "answered",
+            {
+                "question_seq": pending.seq,
+                "text": text,
+                "parse": parse_json,
+                "evidence": {"value": None},
+                "unclear": True,
+                "reask": reask,
+            },
+        )
         if reask:
-            turn.replies.append(Reply("reask", reask_text(pending.question, s.domain),
-                                      question_seq=pending.seq))
+            turn.replies.append(
+                Reply("reask", reask_text(pending.question, s.domain), question_seq=pending.seq)
+            )
         else:
             turn.replies.append(Reply("info", "Let's move on; I'll learn from what you do."))
             _propose_next(turn)
         return turn
     answer = to_answer(parsed, pending.question)
-    turn.emit("answered", {"question_seq": pending.seq, "text": text, "parse": parse_json,
-                           "evidence": answer_to_json(answer), "unclear": False})
+    turn.emit(
+        "answered",
+        {
+            "question_seq": pending.seq,
+            "text": text,
+            "parse": parse_json,
+            "evidence": answer_to_json(answer),
+            "unclear": False,
+        },
+    )
     turn.replies.append(Reply("ack", "Thanks, that helps."))
     _propose_next(turn)
     return turn
@@ -244,8 +291,7 @@ def chat(session: Session, text: str, language: Language) -> Turn:
         return observe(s, kind, obj, str(where.value), language, text=text)
     if not session.awaiting_location:
         label = s.domain.location(robot).label
-        verdict = language.parse(text, AskConfirm(f"Is the {obj} right on the {label}?"),
-                                 context)
+        verdict = language.parse(text, AskConfirm(f"Is the {obj} right on the {label}?"), context)
         if verdict.value == "yes":
             return observe(s, "acceptance", obj, robot, language, text=text)
         if verdict.value == "no":
@@ -254,10 +300,16 @@ def chat(session: Session, text: str, language: Language) -> Turn:
             turn.replies.append(Reply("question", f"Where should the {obj} go instead?"))
             return turn
     turn = Turn(s.copy())
-    turn.emit("said", {"text": text, "meaning": "unclear",
-                       "awaiting_location": session.awaiting_location})
+    turn.emit(
+        "said", {"text": text, "meaning": "unclear", "awaiting_location": session.awaiting_location}
+    )
     labels = ", ".join(loc.label for loc in s.domain.locations)
-    turn.replies.append(Reply("reask", f"Sorry, I didn't catch that. Should the {obj} stay on "
-                                       f"the {s.domain.location(robot).label}, or go somewhere "
-                                       f"else ({labels})?"))
+    turn.replies.append(
+        Reply(
+            "reask",
+            f"Sorry, I didn't catch that. Should the {obj} stay on "
+            f"the {s.domain.location(robot).label}, or go somewhere "
+            f"else ({labels})?",
+        )
+    )
     return turn

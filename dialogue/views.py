@@ -13,29 +13,33 @@ from inference.simulate import question_to_json
 
 def domain_out(domain: inf.Domain) -> schemas.DomainOut:
     return schemas.DomainOut(
-        name=domain.name, description=domain.description,
+        name=domain.name,
+        description=domain.description,
         features={f.name: list(f.values) for f in domain.features},
         locations=[schemas.LocationOut(id=loc.id, label=loc.label) for loc in domain.locations],
         location_groups={g: list(m) for g, m in domain.location_groups},
         objects=[schemas.ObjectOut(name=o.name, features=o.as_dict()) for o in domain.objects],
-        hypothesis_space="family" if isinstance(domain.hypotheses, inf.TreeFamily)
-        else "explicit")
+        hypothesis_space="family" if isinstance(domain.hypotheses, inf.TreeFamily) else "explicit",
+    )
 
 
 def belief_out(session: Session, every_object: bool = False) -> schemas.BeliefOut:
     summary = belief_summary(session.belief)
     # Only the objects still to place: the full table is GET /belief's, not every turn's.
-    todo = [o for o in session.domain.objects
-            if every_object or o.name not in session.placements]
+    todo = [o for o in session.domain.objects if every_object or o.name not in session.placements]
     table = session.belief.location_table(todo)
     ids = session.domain.location_ids
-    predictive = {o.name: dict(zip(ids, row.tolist(), strict=True))
-                  for o, row in zip(todo, table, strict=True)}
+    predictive = {
+        o.name: dict(zip(ids, row.tolist(), strict=True))
+        for o, row in zip(todo, table, strict=True)
+    }
     return schemas.BeliefOut(
-        kind=summary["kind"], entropy=summary["entropy"],
+        kind=summary["kind"],
+        entropy=summary["entropy"],
         normalized_entropy=session.belief.normalized_entropy(),
         bars=[schemas.BarOut(label=n, probability=p) for n, p in summary["bars"]],
-        predictive=predictive)
+        predictive=predictive,
+    )
 
 
 def question_out(session: Session, pending: PendingQuestion) -> schemas.QuestionOut:
@@ -47,12 +51,17 @@ def question_out(session: Session, pending: PendingQuestion) -> schemas.Question
         options = {"locations": {loc.id: loc.label for loc in session.domain.locations}}
     else:
         options = {"answers": ["yes", "no", "unsure"]}
-    return schemas.QuestionOut(id=pending.seq, kind=q.kind, text=pending.text,  # type: ignore[arg-type]
-                               object=q.object, structured=question_to_json(q), options=options)
+    return schemas.QuestionOut(
+        id=pending.seq,
+        kind=q.kind,  # type: ignore[arg-type]
+        text=pending.text,
+        object=q.object,
+        structured=question_to_json(q),
+        options=options,
+    )
 
 
-def proposal_out(session: Session, proposal: tuple[str, str] | None
-                 ) -> schemas.ProposalOut | None:
+def proposal_out(session: Session, proposal: tuple[str, str] | None) -> schemas.ProposalOut | None:
     if proposal is None:
         return None
     obj, loc = proposal
@@ -62,27 +71,48 @@ def proposal_out(session: Session, proposal: tuple[str, str] | None
 def session_out(session: Session) -> schemas.SessionOut:
     s = session.settings
     return schemas.SessionOut(
-        id=session.id, created_at=session.created_at, domain=domain_out(session.domain),
-        policy={"name": s.policy, "cost": s.cost, "threshold": s.threshold, "beta": s.beta,
-                "alpha": s.alpha, "epsilon": s.epsilon,
-                "feature_likelihood": s.feature_likelihood},
+        id=session.id,
+        created_at=session.created_at,
+        domain=domain_out(session.domain),
+        policy={
+            "name": s.policy,
+            "cost": s.cost,
+            "threshold": s.threshold,
+            "beta": s.beta,
+            "alpha": s.alpha,
+            "epsilon": s.epsilon,
+            "feature_likelihood": s.feature_likelihood,
+        },
         placements=dict(session.placements),
         proposal=proposal_out(session, session.proposal),
-        pending_question=None if session.pending is None else question_out(session,
-                                                                            session.pending),
-        next_object=session.next_object, done=session.done, event_count=session.seq,
-        belief=belief_out(session))
+        pending_question=None
+        if session.pending is None
+        else question_out(session, session.pending),
+        next_object=session.next_object,
+        done=session.done,
+        event_count=session.seq,
+        belief=belief_out(session),
+    )
 
 
 def message_out(session: Session, reply: Reply) -> schemas.MessageOut:
     question = None
-    if reply.question_seq is not None and session.pending is not None \
-            and session.pending.seq == reply.question_seq:
+    if (
+        reply.question_seq is not None
+        and session.pending is not None
+        and session.pending.seq == reply.question_seq
+    ):
         question = question_out(session, session.pending)
-    return schemas.MessageOut(kind=reply.kind, text=reply.text, question=question,
-                              proposal=proposal_out(session, reply.proposal))
+    return schemas.MessageOut(
+        kind=reply.kind,
+        text=reply.text,
+        question=question,
+        proposal=proposal_out(session, reply.proposal),
+    )
 
 
 def turn_out(turn: Turn) -> schemas.TurnOut:
-    return schemas.TurnOut(messages=[message_out(turn.session, r) for r in turn.replies],
-                           session=session_out(turn.session))
+    return schemas.TurnOut(
+        messages=[message_out(turn.session, r) for r in turn.replies],
+        session=session_out(turn.session),
+    )

@@ -28,20 +28,21 @@ import inference as inf
 def _domain(n: int) -> dict[str, object]:
     domain = inf.load_domain("laundry")
     data = inf.domain_to_json(domain)
-    data["objects"] = [{"name": o.name, "features": o.as_dict()}
-                       for o in list(domain.all_objects())[:n]]
+    data["objects"] = [
+        {"name": o.name, "features": o.as_dict()} for o in list(domain.all_objects())[:n]
+    ]
     return data
 
 
 async def _session(client: httpx.AsyncClient, policy: str) -> dict[str, object]:
-    r = await client.post("/v1/sessions", json={"domain": _domain(180),
-                                                "policy": {"name": policy}})
+    r = await client.post("/v1/sessions", json={"domain": _domain(180), "policy": {"name": policy}})
     r.raise_for_status()
     return dict(r.json()["session"])
 
 
-async def run_load(url: str, seconds: float, concurrency: int, chat: bool,
-                   rate: float | None = None) -> dict[str, object]:
+async def run_load(
+    url: str, seconds: float, concurrency: int, chat: bool, rate: float | None = None
+) -> dict[str, object]:
     limits = httpx.Limits(max_connections=concurrency * 2, max_keepalive_connections=concurrency)
     async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits) as client:
         sessions = [await _session(client, "never") for _ in range(concurrency)]
@@ -66,12 +67,14 @@ async def run_load(url: str, seconds: float, concurrency: int, chat: bool,
                 sid = session["id"]
                 start = time.perf_counter()
                 if chat:
-                    r = await client.post(f"/v1/sessions/{sid}/messages",
-                                          json={"text": "yes, that's the right spot"})
+                    r = await client.post(
+                        f"/v1/sessions/{sid}/messages", json={"text": "yes, that's the right spot"}
+                    )
                 else:
-                    r = await client.post(f"/v1/sessions/{sid}/observations",
-                                          json={"kind": "acceptance",
-                                                "object": proposal["object"]})
+                    r = await client.post(
+                        f"/v1/sessions/{sid}/observations",
+                        json={"kind": "acceptance", "object": proposal["object"]},
+                    )
                 statuses[r.status_code] += 1
                 if r.status_code == 200:
                     latencies.append(time.perf_counter() - start)
@@ -90,18 +93,20 @@ async def run_load(url: str, seconds: float, concurrency: int, chat: bool,
             return codes
 
         started = time.perf_counter()
-        results = await asyncio.gather(*(worker(i) for i in range(concurrency)),
-                                       health_probe())
+        probe = asyncio.create_task(health_probe())
+        await asyncio.gather(*(worker(i) for i in range(concurrency)))
+        health = await probe
         elapsed = time.perf_counter() - started
-        health = results[-1]
     lat = sorted(latencies)
     return {
         "turns_per_s": len(lat) / elapsed,
         "p50_ms": statistics.median(lat) * 1e3 if lat else float("nan"),
         "p95_ms": lat[int(0.95 * (len(lat) - 1))] * 1e3 if lat else float("nan"),
-        "ok": len(lat), "statuses": dict(statuses),
+        "ok": len(lat),
+        "statuses": dict(statuses),
         "5xx_without_retry_after": retry_after_missing,
-        "health_ok": sum(c == 200 for c in health), "health_probes": len(health),
+        "health_ok": sum(c == 200 for c in health),
+        "health_probes": len(health),
     }
 
 
@@ -111,8 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--concurrency", type=int, default=16)
     parser.add_argument("--chat", action="store_true", help="chat turns read by the model")
-    parser.add_argument("--overload", action="store_true",
-                        help="then offer twice the measured capacity")
+    parser.add_argument(
+        "--overload", action="store_true", help="then offer twice the measured capacity"
+    )
     args = parser.parse_args(argv)
     server = None
     url = args.url
@@ -121,24 +127,31 @@ def main(argv: list[str] | None = None) -> int:
         from tests.server_process import ServerProcess
 
         db = Path(tempfile.mkdtemp(prefix="clarify-load-")) / "load.db"
-        server = ServerProcess(db, model=args.chat,
-                               env={"CLARIFY_RATE_LIMIT_PER_SECOND": "100000",
-                                    "CLARIFY_RATE_LIMIT_BURST": "100000"})
+        server = ServerProcess(
+            db,
+            model=args.chat,
+            env={"CLARIFY_RATE_LIMIT_PER_SECOND": "100000", "CLARIFY_RATE_LIMIT_BURST": "100000"},
+        )
         print(f"server ready in {server.start(timeout=180):.1f} s", flush=True)
         url = server.url
     try:
         kind = "chat (model)" if args.chat else "structured"
         result = asyncio.run(run_load(url, args.seconds, args.concurrency, args.chat))
-        print(f"{kind}: {result['turns_per_s']:.1f} turns/s, p50 {result['p50_ms']:.1f} ms, "
-              f"p95 {result['p95_ms']:.1f} ms, statuses {result['statuses']}")
+        print(
+            f"{kind}: {result['turns_per_s']:.1f} turns/s, p50 {result['p50_ms']:.1f} ms, "
+            f"p95 {result['p95_ms']:.1f} ms, statuses {result['statuses']}"
+        )
         if args.overload:
             capacity = float(result["turns_per_s"])  # type: ignore[arg-type]
-            over = asyncio.run(run_load(url, args.seconds, args.concurrency * 8, args.chat,
-                                        rate=2 * capacity))
-            print(f"at 2x capacity ({2 * capacity:.0f}/s offered): "
-                  f"{over['turns_per_s']:.1f} turns/s served, statuses {over['statuses']}, "
-                  f"5xx without Retry-After {over['5xx_without_retry_after']}, "
-                  f"/health {over['health_ok']}/{over['health_probes']} ok")
+            over = asyncio.run(
+                run_load(url, args.seconds, args.concurrency * 8, args.chat, rate=2 * capacity)
+            )
+            print(
+                f"at 2x capacity ({2 * capacity:.0f}/s offered): "
+                f"{over['turns_per_s']:.1f} turns/s served, statuses {over['statuses']}, "
+                f"5xx without Retry-After {over['5xx_without_retry_after']}, "
+                f"/health {over['health_ok']}/{over['health_probes']} ok"
+            )
     finally:
         if server is not None:
             server.stop()

@@ -69,8 +69,10 @@ class Belief(ABC):
         """The predictive location distribution of every object in the domain."""
         table = self.location_table(self.domain.objects)
         ids = self.domain.location_ids
-        return {o.name: dict(zip(ids, row.tolist(), strict=True))
-                for o, row in zip(self.domain.objects, table, strict=True)}
+        return {
+            o.name: dict(zip(ids, row.tolist(), strict=True))
+            for o, row in zip(self.domain.objects, table, strict=True)
+        }
 
     # -- the public surface built on those
 

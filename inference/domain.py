@@ -277,8 +277,9 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
     if not mapping:
         raise DomainError(source, "features", "must name at least one feature")
     if len(mapping) > MAX_FEATURES:
-        raise DomainError(source, "features",
-                          f"at most {MAX_FEATURES} features, got {len(mapping)}")
+        raise DomainError(
+            source, "features", f"at most {MAX_FEATURES} features, got {len(mapping)}"
+        )
     features = []
     for fname, values in mapping.items():
         path = f"features.{fname}"
@@ -297,8 +298,7 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
 
 def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
     if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_LOCATIONS:
-        raise DomainError(source, "locations",
-                          f"must be a list of 2 to {MAX_LOCATIONS} locations")
+        raise DomainError(source, "locations", f"must be a list of 2 to {MAX_LOCATIONS} locations")
     locations = []
     for i, item in enumerate(raw):
         path = f"locations[{i}]"

@@ -216,8 +216,10 @@ class FamilyBelief(Belief):
         if self.coupled or not objs:
             return super().location_table(objs)
         leaves = np.stack([self.structure.leaves_of(o) for o in objs])  # (n, S)
-        return np.asarray(np.einsum("s,nsl->nl", self.subset_posterior_array,
-                                    self.leaf_probabilities[leaves]), dtype=np.float64)
+        return np.asarray(
+            np.einsum("s,nsl->nl", self.subset_posterior_array, self.leaf_probabilities[leaves]),
+            dtype=np.float64,
+        )
 
     def _p_all_in_subset(self, k: int, leaves: Sequence[int], mask: int) -> float:
         """P(every leaf in `leaves` takes a location in `mask` | subset k)."""

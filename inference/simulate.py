@@ -108,8 +108,11 @@ def run_episode(
         belief = belief.observe(reaction)
         moment: Moment = "correction" if isinstance(reaction, Correction) else "acceptance"
         human = reaction.human if isinstance(reaction, Correction) else robot
-        ranked = (rank_questions(belief, candidate_questions(domain, name, order))
-                  if policy.considers(belief, moment) else [])
+        ranked = (
+            rank_questions(belief, candidate_questions(domain, name, order))
+            if policy.considers(belief, moment)
+            else []
+        )
         question = policy.choose(belief, ranked, moment, rng) if ranked else None
         answer = None
         gain = None

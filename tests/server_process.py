@@ -21,8 +21,14 @@ def free_port() -> int:
 
 
 class ServerProcess:
-    def __init__(self, database: Path, *, model: bool = False, port: int | None = None,
-                 env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        database: Path,
+        *,
+        model: bool = False,
+        port: int | None = None,
+        env: dict[str, str] | None = None,
+    ) -> None:
         self.database = database
         self.model = model
         self.port = port or free_port()
@@ -35,15 +41,26 @@ class ServerProcess:
 
     def start(self, timeout: float = 60.0) -> float:
         """Start and wait for /ready; returns the seconds it took."""
-        args = [sys.executable, "-m", "dialogue.cli", "serve", "--port", str(self.port),
-                "--database", f"sqlite:///{self.database}", "--log-level", "warning"]
+        args = [
+            sys.executable,
+            "-m",
+            "dialogue.cli",
+            "serve",
+            "--port",
+            str(self.port),
+            "--database",
+            f"sqlite:///{self.database}",
+            "--log-level",
+            "warning",
+        ]
         if not self.model:
             args.append("--no-model")
         started = time.perf_counter()
         log_path = self.database.with_suffix(".log")
         with log_path.open("ab") as log:
-            self.proc = subprocess.Popen(args, cwd=ROOT, env=self.env,
-                                         stdout=subprocess.DEVNULL, stderr=log)
+            self.proc = subprocess.Popen(
+                args, cwd=ROOT, env=self.env, stdout=subprocess.DEVNULL, stderr=log
+            )
         deadline = started + timeout
         while time.perf_counter() < deadline:
             if self.proc.poll() is not None:

@@ -38,8 +38,7 @@ def test_client_methods_and_errors(server):
         proposal = api.proposal(sid)
         assert proposal.object == turn.session.proposal.object
         assert api.questions(sid)[0].gain >= api.questions(sid)[-1].gain
-        other = next(loc.id for loc in turn.session.domain.locations
-                     if loc.id != proposal.location)
+        other = next(loc.id for loc in turn.session.domain.locations if loc.id != proposal.location)
         turn = api.correct(sid, proposal.object, other)
         assert turn.session.pending_question is not None
         with pytest.raises(ClarifyAPIError) as info:

@@ -22,8 +22,9 @@ def many_objects_domain(n: int) -> dict:
     domain = inf.load_domain("laundry")
     data = inf.domain_to_json(domain)
     data["name"] = "laundry-many"
-    data["objects"] = [{"name": o.name, "features": o.as_dict()}
-                       for o in list(domain.all_objects())[:n]]
+    data["objects"] = [
+        {"name": o.name, "features": o.as_dict()} for o in list(domain.all_objects())[:n]
+    ]
     return data
 
 
@@ -39,17 +40,24 @@ def next_request(session: dict, rng: random.Random) -> tuple[str, dict]:
             feats = [f for f in q["options"]["features"] if rng.random() < 0.5]
             return f"/v1/sessions/{sid}/answers", {"features": feats}
         if q["kind"] == "location":
-            return f"/v1/sessions/{sid}/answers", {"location": rng.choice(
-                list(q["options"]["locations"]))}
+            return f"/v1/sessions/{sid}/answers", {
+                "location": rng.choice(list(q["options"]["locations"]))
+            }
         return f"/v1/sessions/{sid}/answers", {"answer": rng.choice(["yes", "no"])}
     proposal = session["proposal"]
     if rng.random() < 0.5:
-        return f"/v1/sessions/{sid}/observations", {"kind": "acceptance",
-                                                    "object": proposal["object"]}
-    others = [loc["id"] for loc in session["domain"]["locations"]
-              if loc["id"] != proposal["location"]]
+        return f"/v1/sessions/{sid}/observations", {
+            "kind": "acceptance",
+            "object": proposal["object"],
+        }
+    others = [
+        loc["id"] for loc in session["domain"]["locations"] if loc["id"] != proposal["location"]
+    ]
     return f"/v1/sessions/{sid}/observations", {
-        "kind": "correction", "object": proposal["object"], "location": rng.choice(others)}
+        "kind": "correction",
+        "object": proposal["object"],
+        "location": rng.choice(others),
+    }
 
 
 def test_kill_9_loses_nothing_acknowledged(tmp_path):
@@ -58,8 +66,9 @@ def test_kill_9_loses_nothing_acknowledged(tmp_path):
     server.start()
     rng = random.Random(1234)
     client = httpx.Client(base_url=server.url, timeout=10.0)
-    created = client.post("/v1/sessions", json={"domain": many_objects_domain(180),
-                                                "policy": {"name": "always"}})
+    created = client.post(
+        "/v1/sessions", json={"domain": many_objects_domain(180), "policy": {"name": "always"}}
+    )
     session = created.json()["session"]
     sid = session["id"]
     acked = session["event_count"]
@@ -122,14 +131,19 @@ def test_concurrent_messages_keep_order(tmp_path):
     server.start()
     try:
         with httpx.Client(base_url=server.url) as c:
-            sid = c.post("/v1/sessions", json={"domain": many_objects_domain(60),
-                                               "policy": {"name": "never"}}).json()["session"]["id"]
+            sid = c.post(
+                "/v1/sessions",
+                json={"domain": many_objects_domain(60), "policy": {"name": "never"}},
+            ).json()["session"]["id"]
 
         async def fire() -> list[httpx.Response]:
             async with httpx.AsyncClient(base_url=server.url, timeout=60.0) as ac:
-                return await asyncio.gather(*(ac.post(f"/v1/sessions/{sid}/messages",
-                                                      json={"text": "looks good"})
-                                              for _ in range(50)))
+                return await asyncio.gather(
+                    *(
+                        ac.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"})
+                        for _ in range(50)
+                    )
+                )
 
         responses = asyncio.run(fire())
         assert all(r.status_code == 200 for r in responses)

@@ -7,18 +7,24 @@ from pathlib import Path
 
 import pytest
 import schemathesis
-from schemathesis.specs.openapi.checks import positive_data_acceptance
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
+from schemathesis.specs.openapi.checks import positive_data_acceptance
 
 from dialogue.language import Language
 from dialogue.service import create_app
 from dialogue.settings import Settings
 
 _DB = Path(tempfile.mkdtemp(prefix="clarify-fuzz-")) / "fuzz.db"
-app = create_app(Settings(database_url=f"sqlite:///{_DB}",
-                          load_model=False, rate_limit_per_second=1e6, rate_limit_burst=10**6),
-                 language=Language(None))
+app = create_app(
+    Settings(
+        database_url=f"sqlite:///{_DB}",
+        load_model=False,
+        rate_limit_per_second=1e6,
+        rate_limit_burst=10**6,
+    ),
+    language=Language(None),
+)
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
@@ -30,9 +36,15 @@ def lifespan():
 
 
 @schema.parametrize()
-@settings(max_examples=25, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                 HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.filter_too_much,
+        HealthCheck.function_scoped_fixture,
+    ],
+)
 def test_api_conforms_to_its_schema(case):
     # Inline domains and one-of answers are checked beyond what JSON Schema can say, so a
     # schema-valid body may still be refused with a 422; everything else is checked.

@@ -21,9 +21,12 @@ def settings(tmp_path, **extra):
 
 @pytest.fixture
 def keyed(tmp_path):
-    config = settings(tmp_path,
-                      api_keys=f"alice={hash_key(KEYS['alice'])},bob={hash_key(KEYS['bob'])}",
-                      admin_keys=f"root={hash_key(KEYS['root'])}", host="0.0.0.0")
+    config = settings(
+        tmp_path,
+        api_keys=f"alice={hash_key(KEYS['alice'])},bob={hash_key(KEYS['bob'])}",
+        admin_keys=f"root={hash_key(KEYS['root'])}",
+        host="0.0.0.0",
+    )
     with TestClient(create_app(config, language=Language(None))) as client:
         yield client
 
@@ -38,20 +41,21 @@ def test_sessions_belong_to_their_key(keyed):
     sid = r.json()["session"]["id"]
     assert keyed.get(f"/v1/sessions/{sid}", headers=auth("alice")).status_code == 200
     assert keyed.get(f"/v1/sessions/{sid}", headers=auth("bob")).status_code == 404
-    r = keyed.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"},
-                   headers=auth("bob"))
+    r = keyed.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"}, headers=auth("bob"))
     assert r.status_code == 404
     assert keyed.delete(f"/v1/sessions/{sid}", headers=auth("bob")).status_code == 404
     assert [s["id"] for s in keyed.get("/v1/sessions", headers=auth("bob")).json()] == []
     assert keyed.get(f"/v1/sessions/{sid}", headers=auth("root")).status_code == 200
     assert sid in [s["id"] for s in keyed.get("/v1/sessions", headers=auth("root")).json()]
-    r = keyed.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"},
-                   headers=auth("root"))
+    r = keyed.post(
+        f"/v1/sessions/{sid}/messages", json={"text": "looks good"}, headers=auth("root")
+    )
     assert r.status_code == 200
 
 
-@pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer wrong"},
-                                     {"X-API-Key": "alice-secret-keyX"}])
+@pytest.mark.parametrize(
+    "headers", [{}, {"Authorization": "Bearer wrong"}, {"X-API-Key": "alice-secret-keyX"}]
+)
 def test_missing_or_wrong_key_is_401(keyed, headers):
     r = keyed.get("/v1/sessions", headers=headers)
     assert r.status_code == 401 and r.headers["WWW-Authenticate"] == "Bearer"
@@ -98,8 +102,11 @@ def test_body_and_text_limits(tmp_path):
     with TestClient(create_app(config, language=Language(None))) as client:
         sid = client.post("/v1/sessions", json={"domain": "dishwasher"}).json()["session"]["id"]
         big = json.dumps({"text": "a" * 5_000})
-        r = client.post(f"/v1/sessions/{sid}/messages", content=big,
-                        headers={"Content-Type": "application/json"})
+        r = client.post(
+            f"/v1/sessions/{sid}/messages",
+            content=big,
+            headers={"Content-Type": "application/json"},
+        )
         assert r.status_code == 413
         r = client.post(f"/v1/sessions/{sid}/messages", json={"text": "a" * 2_500})
         assert r.status_code == 422  # within the body limit, over the text limit
@@ -110,11 +117,15 @@ def test_body_and_text_limits(tmp_path):
 def test_cors_allows_only_listed_origins(tmp_path):
     config = settings(tmp_path, cors_origins=["https://robot.example"])
     with TestClient(create_app(config, language=Language(None))) as client:
-        ok = client.options("/v1/sessions", headers={
-            "Origin": "https://robot.example", "Access-Control-Request-Method": "POST"})
+        ok = client.options(
+            "/v1/sessions",
+            headers={"Origin": "https://robot.example", "Access-Control-Request-Method": "POST"},
+        )
         assert ok.headers.get("access-control-allow-origin") == "https://robot.example"
-        bad = client.options("/v1/sessions", headers={
-            "Origin": "https://evil.example", "Access-Control-Request-Method": "POST"})
+        bad = client.options(
+            "/v1/sessions",
+            headers={"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"},
+        )
         assert "access-control-allow-origin" not in bad.headers
 
 
@@ -147,8 +158,9 @@ class TestIdempotency:
 
     def test_in_flight_is_409(self, client):
         client.app.state.in_flight_keys.add("-:busy")
-        r = client.post("/v1/sessions", json={"domain": "dishwasher"},
-                        headers={"Idempotency-Key": "busy"})
+        r = client.post(
+            "/v1/sessions", json={"domain": "dishwasher"}, headers={"Idempotency-Key": "busy"}
+        )
         assert r.status_code == 409
 
     def test_failed_requests_are_not_remembered(self, client):

@@ -14,8 +14,9 @@ from dialogue.settings import Settings
 
 
 def make_client(db_url: str, language: Language | None = None) -> TestClient:
-    app = create_app(Settings(database_url=db_url, load_model=False),
-                     language=language or Language(None))
+    app = create_app(
+        Settings(database_url=db_url, load_model=False), language=language or Language(None)
+    )
     return TestClient(app)
 
 
@@ -62,11 +63,17 @@ def test_inline_domain_and_its_errors(client):
     assert domain == []
 
 
-@pytest.mark.parametrize("body", [{"domain": "kitchen-sink"}, {"domain": "../etc/passwd"},
-                                  {"domain": "dishwasher", "policy": {"name": "sometimes"}},
-                                  {"domain": "dishwasher", "user_model": {"alpha": 1.5}},
-                                  {"domain": "dishwasher", "objects": ["teapot"]},
-                                  {"domain": "dishwasher", "surprise": 1}])
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"domain": "kitchen-sink"},
+        {"domain": "../etc/passwd"},
+        {"domain": "dishwasher", "policy": {"name": "sometimes"}},
+        {"domain": "dishwasher", "user_model": {"alpha": 1.5}},
+        {"domain": "dishwasher", "objects": ["teapot"]},
+        {"domain": "dishwasher", "surprise": 1},
+    ],
+)
 def test_bad_session_requests_are_422(client, body):
     r = client.post("/v1/sessions", json=body)
     assert r.status_code == 422, r.text
@@ -75,8 +82,9 @@ def test_bad_session_requests_are_422(client, body):
 
 def test_chat_loop_correction_question_answer(client):
     sid = new_session(client)["session"]["id"]
-    r = client.post(f"/v1/sessions/{sid}/messages",
-                    json={"text": "no, put it on the top rack on the right"})
+    r = client.post(
+        f"/v1/sessions/{sid}/messages", json={"text": "no, put it on the top rack on the right"}
+    )
     assert r.status_code == 200
     body = r.json()
     assert body["session"]["placements"]["yellow glass cup"] == "Q2"
@@ -90,8 +98,14 @@ def test_chat_loop_correction_question_answer(client):
     assert after["by material"] > before["by material"]
     assert r.json()["session"]["proposal"]["object"] == "red ceramic bowl"
     events = client.get(f"/v1/sessions/{sid}/events").json()
-    assert [e["type"] for e in events] == ["created", "proposed", "corrected", "asked",
-                                           "answered", "proposed"]
+    assert [e["type"] for e in events] == [
+        "created",
+        "proposed",
+        "corrected",
+        "asked",
+        "answered",
+        "proposed",
+    ]
     answered = events[4]["payload"]
     assert answered["text"] == "it was the material"
     assert answered["parse"]["value"] == ["material"]
@@ -100,9 +114,10 @@ def test_chat_loop_correction_question_answer(client):
 
 def test_unclear_answer_is_reasked_and_changes_nothing(client):
     sid = new_session(client)["session"]["id"]
-    body = client.post(f"/v1/sessions/{sid}/observations",
-                       json={"kind": "correction", "object": "yellow glass cup",
-                             "location": "Q3"}).json()
+    body = client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "correction", "object": "yellow glass cup", "location": "Q3"},
+    ).json()
     assert body["session"]["pending_question"] is not None
     bars = body["session"]["belief"]["bars"]
     r = client.post(f"/v1/sessions/{sid}/messages", json={"text": "can you repeat that?"})
@@ -126,8 +141,10 @@ def test_structured_endpoints(client):
     ranked = client.get(f"/v1/sessions/{sid}/questions").json()
     gains = [q["gain"] for q in ranked]
     assert gains == sorted(gains, reverse=True) and len(ranked) > 10
-    client.post(f"/v1/sessions/{sid}/observations",
-                json={"kind": "correction", "object": "yellow glass cup", "location": "Q3"})
+    client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "correction", "object": "yellow glass cup", "location": "Q3"},
+    )
     r = client.post(f"/v1/sessions/{sid}/answers", json={"features": ["material"]})
     assert r.status_code == 200, r.text
     belief = client.get(f"/v1/sessions/{sid}/belief").json()
@@ -139,14 +156,20 @@ def test_error_statuses(client):
     assert client.get("/v1/sessions/0123").status_code == 404
     r = client.post(f"/v1/sessions/{sid}/answers", json={"answer": "yes"})
     assert r.status_code == 409
-    r = client.post(f"/v1/sessions/{sid}/observations",
-                    json={"kind": "correction", "object": "teapot", "location": "Q1"})
+    r = client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "correction", "object": "teapot", "location": "Q1"},
+    )
     assert r.status_code == 404 and "teapot" in r.json()["detail"]
-    r = client.post(f"/v1/sessions/{sid}/observations",
-                    json={"kind": "correction", "object": "yellow glass cup", "location": "Q9"})
+    r = client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "correction", "object": "yellow glass cup", "location": "Q9"},
+    )
     assert r.status_code == 422 and "Q9" in r.json()["detail"]
-    r = client.post(f"/v1/sessions/{sid}/observations",
-                    json={"kind": "correction", "object": "red ceramic bowl", "location": "Q1"})
+    r = client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "correction", "object": "red ceramic bowl", "location": "Q1"},
+    )
     assert r.status_code == 422 and "not been placed" in r.json()["detail"]
     r = client.post(f"/v1/sessions/{sid}/messages", json={"text": "x" * 5000})
     assert r.status_code == 422
@@ -159,9 +182,10 @@ def test_a_failing_request_never_half_applies(client):
     client.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"})
     before = client.get(f"/v1/sessions/{sid}/events").json()
     # the first placement is a valid correction, the second names a bad location
-    r = client.post(f"/v1/sessions/{sid}/observations",
-                    json={"kind": "state", "placements": {"yellow glass cup": "Q4",
-                                                          "red ceramic bowl": "Q77"}})
+    r = client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "state", "placements": {"yellow glass cup": "Q4", "red ceramic bowl": "Q77"}},
+    )
     assert r.status_code == 422
     assert client.get(f"/v1/sessions/{sid}/events").json() == before
 
@@ -169,9 +193,10 @@ def test_a_failing_request_never_half_applies(client):
 def test_full_state_observation(client):
     sid = new_session(client, policy={"name": "never"})["session"]["id"]
     client.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"})
-    r = client.post(f"/v1/sessions/{sid}/observations",
-                    json={"kind": "state", "placements": {"yellow glass cup": "Q2",
-                                                          "red ceramic bowl": "Q4"}})
+    r = client.post(
+        f"/v1/sessions/{sid}/observations",
+        json={"kind": "state", "placements": {"yellow glass cup": "Q2", "red ceramic bowl": "Q4"}},
+    )
     assert r.status_code == 200, r.text
     s = r.json()["session"]
     assert s["placements"] == {"yellow glass cup": "Q2", "red ceramic bowl": "Q4"}
@@ -213,9 +238,16 @@ def test_not_ready_until_the_model_loads(db_url):
 
 def test_openapi_documents_the_api(client):
     paths = client.get("/openapi.json").json()["paths"]
-    for path in ["/v1/sessions", "/v1/sessions/{session_id}/messages",
-                 "/v1/sessions/{session_id}/observations", "/v1/sessions/{session_id}/answers",
-                 "/v1/sessions/{session_id}/proposal", "/v1/sessions/{session_id}/questions",
-                 "/v1/sessions/{session_id}/belief", "/v1/sessions/{session_id}/events",
-                 "/health", "/ready"]:
+    for path in [
+        "/v1/sessions",
+        "/v1/sessions/{session_id}/messages",
+        "/v1/sessions/{session_id}/observations",
+        "/v1/sessions/{session_id}/answers",
+        "/v1/sessions/{session_id}/proposal",
+        "/v1/sessions/{session_id}/questions",
+        "/v1/sessions/{session_id}/belief",
+        "/v1/sessions/{session_id}/events",
+        "/health",
+        "/ready",
+    ]:
         assert path in paths
