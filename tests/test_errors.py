@@ -76,7 +76,7 @@ BAD = [
     (("features",), {}, "features", "at least one feature"),
     (("features", "f0"), [], "features.f0", "non-empty list"),
     (("features", "f0"), ["a", "a"], "features.f0", "duplicate values"),
-    (("locations",), [{"id": "L0"}], "locations", "at least two"),
+    (("locations",), [{"id": "L0"}], "locations", "2 to 60 locations"),
     (("locations", 1, "id"), "L0", "locations[1].id", "duplicate location id"),
     (("objects", 0, "features", "f0"), "v99", "objects[0].features.f0", "unknown value 'v99'"),
     (("objects", 0, "features", "colour"), "x", "objects[0].features.colour", "unknown feature"),
