@@ -1,0 +1,130 @@
+"""Fit the parser's combination coefficients on synthetic dev answers (never on eval sets).
+
+For every dev case the model is consulted on (`LMParser.needs_model`), the grounding and model
+log-probabilities of every candidate are computed; per question kind, the four coefficients of
+`dialogue.parsing.combine` are fit by maximum likelihood (multinomial logistic regression over
+the candidates, L2-regularised towards (1, 0, 0, 0), plain gradient descent in numpy). The result
+is written as JSON with its provenance: dev-file hash, seed, steps, case counts.
+
+    python -m dialogue.parse_training --dev runs/synth-dev.jsonl --domain-dir runs/domains \
+        --out dialogue/adapters/parse_calibration.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dialogue.parsing import Calibration, Kind
+
+PRIOR = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True, slots=True)
+class FitRow:
+    """One dev case: per-candidate design rows (log P_ground, log P_lm, is_unclear, is_none)."""
+
+    kind: Kind
+    design: tuple[tuple[float, float, float, float], ...]
+    target: int
+
+
+def fit_coefficients(
+    rows: Sequence[FitRow], steps: int = 2000, lr: float = 0.05, l2: float = 0.05
+) -> tuple[float, float, float, float]:
+    """Maximum-likelihood coefficients of softmax(design @ w) for the targets, L2 to PRIOR."""
+    w = PRIOR.copy()
+    if not rows:
+        return (float(w[0]), float(w[1]), float(w[2]), float(w[3]))
+    designs = [np.clip(np.array(r.design, dtype=float), -30.0, 30.0) for r in rows]
+    for _ in range(steps):
+        grad = l2 * (w - PRIOR)
+        for x, row in zip(designs, rows, strict=True):
+            z = x @ w
+            z -= z.max()
+            p = np.exp(z)
+            p /= p.sum()
+            grad += (x.T @ p - x[row.target]) / len(rows)
+        w -= lr * grad
+    return (float(w[0]), float(w[1]), float(w[2]), float(w[3]))
+
+
+def mean_log_likelihood(rows: Sequence[FitRow], w: Sequence[float]) -> float:
+    total = 0.0
+    for row in rows:
+        z = np.array(row.design, dtype=float) @ np.array(w, dtype=float)
+        z -= z.max()
+        total += float(z[row.target] - math.log(float(np.exp(z).sum())))
+    return total / max(len(rows), 1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from dialogue.model_transformers import load_model
+    from dialogue.parsing import LMParser, candidates, ground, lm_log_probs
+    from evals.parse_eval import load_cases  # the CLI reads eval-schema files
+
+    ap = argparse.ArgumentParser(prog="python -m dialogue.parse_training", description=__doc__)
+    ap.add_argument("--dev", type=Path, required=True)
+    ap.add_argument("--domain-dir", type=Path, action="append", default=[])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--gate", type=float, default=0.8)
+    ap.add_argument("--seed", type=int, default=0, help="recorded: the dev file's generator seed")
+    ap.add_argument("--steps", type=int, default=2000)
+    args = ap.parse_args(argv)
+    cases = load_cases(args.dev, args.domain_dir)
+    model = load_model(dtype="float32")
+    gatekeeper = LMParser(model, Calibration(gate=args.gate))
+    rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
+    for case in cases:
+        g = ground(case.answer, case.asked, case.context)
+        if not gatekeeper.needs_model(g):
+            continue
+        lm = lm_log_probs(model, case.answer, case.asked, case.context)
+        cands = candidates(case.asked)
+        exp = case.expected
+        target_value = (
+            tuple(sorted(exp["features"]))
+            if "features" in exp
+            else exp.get("answer", exp.get("location"))
+        )
+        design = tuple(
+            (g.log_probs[i], lm[i], float(c is None), float(c == ())) for i, c in enumerate(cands)
+        )
+        rows[case.asked.kind].append(FitRow(case.asked.kind, design, cands.index(target_value)))
+    fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
+    digest = hashlib.sha256(args.dev.read_bytes()).hexdigest()
+    provenance = {
+        "dev_file": args.dev.name,
+        "dev_sha256": digest,
+        "seed": str(args.seed),
+        "steps": str(args.steps),
+        "gate": str(args.gate),
+        "model": model.name,
+        "cases_fit": json.dumps({k: len(v) for k, v in rows.items()}),
+        "mean_log_likelihood": json.dumps(
+            {k: round(mean_log_likelihood(v, fitted[k]), 4) for k, v in rows.items()}
+        ),
+        "method": "multinomial logistic regression, L2 towards (1, 0, 0, 0)",
+    }
+    calibration = Calibration(
+        fitted["features"],
+        fitted["confirm"],
+        fitted["location"],
+        args.gate,
+        tuple(provenance.items()),
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")
+    print(f"fit on {provenance['cases_fit']} gated dev cases; written to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

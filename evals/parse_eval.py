@@ -1,0 +1,441 @@
+"""`clarify eval parse`: run an answer parser over a JSONL file of cases and report.
+
+    python -m evals.parse_eval --dataset evals/datasets/handwritten.jsonl --out runs/parse \
+        [--parser lm|lm-only|grounded|substring|zero-shot] [--fail-under 0.95]
+
+Writes to the output folder: `report.json` (exact-match accuracy overall, by question kind and by
+domain; per-feature precision/recall/F1; the confusion of parsed against expected labels;
+latency p50/p95 in ms; mean log-probability of the expected reading), `errors.jsonl` (one line
+per miss) and `confusion.png`. Exits 1 when accuracy is below --fail-under, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import Counter, defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from dialogue.parsing import (
+    AnswerParser,
+    AskConfirm,
+    Asked,
+    AskFeatures,
+    AskLocation,
+    CandidateValue,
+    GroundedParser,
+    ParseContext,
+    ParsedAnswer,
+    expected_label,
+)
+from inference import DomainError
+from inference.domain import Domain, load_domain
+
+PARSERS = ("lm", "lm-only", "grounded", "substring", "zero-shot")
+
+
+class EvalCaseError(ValueError):
+    """A dataset line that does not fit the case schema; names the file and line."""
+
+
+class _Object(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1)
+    features: dict[str, str]
+
+
+class _Question(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["features", "confirm", "location"]
+    features: list[str] | None = None
+    text: str | None = None
+    locations: dict[str, str] | None = None
+
+    @model_validator(mode="after")
+    def _fields(self) -> _Question:
+        need = {"features": "features", "confirm": "text", "location": "locations"}[self.kind]
+        if not getattr(self, need):
+            raise ValueError(f"a {self.kind} question needs a non-empty {need!r}")
+        return self
+
+
+class _Expected(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    features: list[str] | None = None
+    answer: Literal["yes", "no", "unsure"] | None = None
+    location: str | None = None
+    unclear: Literal[True] | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> _Expected:
+        given = [
+            k for k in ("features", "answer", "location", "unclear") if getattr(self, k) is not None
+        ]
+        if len(given) != 1:
+            raise ValueError(
+                f"expected must hold exactly one of features/answer/location/unclear, got {given}"
+            )
+        return self
+
+
+class _Case(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    id: str
+    domain: str
+    object: _Object
+    question: _Question
+    answer: str
+    expected: _Expected
+
+    @model_validator(mode="after")
+    def _fits(self) -> _Case:
+        q, e = self.question, self.expected
+        if e.features is not None:
+            if q.kind != "features":
+                raise ValueError(f"expected features for a {q.kind} question")
+            extra = set(e.features) - set(q.features or ())
+            if extra:
+                raise ValueError(f"expected features {sorted(extra)} were not offered")
+        if e.answer is not None and q.kind != "confirm":
+            raise ValueError(f"expected a yes/no answer for a {q.kind} question")
+        if e.location is not None:
+            if q.kind != "location":
+                raise ValueError(f"expected a location for a {q.kind} question")
+            if e.location not in (q.locations or {}):
+                raise ValueError(f"expected location {e.location!r} was not offered")
+        return self
+
+
+@dataclass(frozen=True, slots=True)
+class EvalCase:
+    id: str
+    domain: str
+    answer: str
+    asked: Asked
+    context: ParseContext
+    expected: dict[str, Any]
+
+
+def _asked(q: _Question) -> Asked:
+    if q.kind == "features":
+        return AskFeatures(tuple(q.features or ()))
+    if q.kind == "confirm":
+        return AskConfirm(q.text or "")
+    return AskLocation(tuple((q.locations or {}).items()))
+
+
+def _expected(e: _Expected) -> dict[str, Any]:
+    if e.features is not None:
+        return {"features": sorted(e.features)}
+    if e.answer is not None:
+        return {"answer": e.answer}
+    if e.location is not None:
+        return {"location": e.location}
+    return {"unclear": True}
+
+
+def load_cases(path: Path, domain_dirs: Sequence[Path] = ()) -> list[EvalCase]:
+    """Parse and validate every line; errors name the file and the line.
+
+    A case's domain is loaded by name (shipped, or from `domain_dirs`) for its feature values;
+    a domain that cannot be found leaves the parser only the object's own values.
+    """
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise EvalCaseError(f"{path}: cannot read: {exc}") from exc
+    domains: dict[str, Domain | None] = {}
+    cases: list[EvalCase] = []
+    seen: set[str] = set()
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        where = f"{path}:{number}"
+        try:
+            raw = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise EvalCaseError(f"{where}: invalid JSON: {exc.msg}") from exc
+        try:
+            case = _Case.model_validate(raw)
+        except ValidationError as exc:
+            problems = "; ".join(
+                f"{'.'.join(str(p) for p in err['loc']) or '<case>'}: {err['msg']}"
+                for err in exc.errors()
+            )
+            raise EvalCaseError(f"{where}: {problems}") from exc
+        if case.id in seen:
+            raise EvalCaseError(f"{where}: duplicate case id {case.id!r}")
+        seen.add(case.id)
+        if case.domain not in domains:
+            try:
+                domains[case.domain] = load_domain(case.domain, extra_dirs=domain_dirs)
+            except DomainError:
+                domains[case.domain] = None  # unknown domain: the object's own values only
+        domain = domains[case.domain]
+        if domain is not None:
+            known = set(domain.feature_names)
+            if not set(case.object.features) <= known:
+                domain = None
+        context = ParseContext.from_object(case.object.name, case.object.features, domain)
+        cases.append(
+            EvalCase(
+                case.id,
+                case.domain,
+                case.answer,
+                _asked(case.question),
+                context,
+                _expected(case.expected),
+            )
+        )
+    if not cases:
+        raise EvalCaseError(f"{path}: no cases")
+    return cases
+
+
+def make_parser(name: str, threads: int = 2) -> AnswerParser:
+    if name == "grounded":
+        return GroundedParser()
+    if name == "substring":
+        from evals.baselines import SubstringParser
+
+        return SubstringParser()
+    from dialogue.model_transformers import load_model
+
+    model = load_model(threads=threads, dtype="float32")
+    if name == "zero-shot":
+        from evals.baselines import ZeroShotParser
+
+        return ZeroShotParser(model)
+    from dialogue.parsing import LMParser
+
+    return LMParser(model, mode="combined" if name == "lm" else "lm-only")
+
+
+def _label_text(label: dict[str, Any]) -> str:
+    if "features" in label:
+        return "features:" + ("+".join(label["features"]) or "none")
+    if "answer" in label:
+        return "answer:" + str(label["answer"])
+    if "location" in label:
+        return "location:" + str(label["location"])
+    return "unclear"
+
+
+def _percentile(values: Sequence[float], q: float) -> float:
+    ordered = sorted(values)
+    if not ordered:
+        return 0.0
+    k = (len(ordered) - 1) * q
+    lo, hi = math.floor(k), math.ceil(k)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
+
+
+def _prob_of(parsed: ParsedAnswer, expected: dict[str, Any]) -> float:
+    value: CandidateValue
+    if "features" in expected:
+        value = tuple(sorted(expected["features"]))
+    elif "answer" in expected:
+        value = expected["answer"]
+    elif "location" in expected:
+        value = expected["location"]
+    else:
+        value = None
+    return parsed.probability(value)
+
+
+def evaluate(
+    cases: Sequence[EvalCase], parser: AnswerParser, progress: bool = True
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Run `parser` over `cases`: (report, errors)."""
+    from tqdm import tqdm
+
+    latencies: list[float] = []
+    correct: Counter[str] = Counter()
+    totals: Counter[str] = Counter()
+    confusion: dict[str, Counter[str]] = defaultdict(Counter)
+    feature_counts: dict[str, Counter[str]] = defaultdict(Counter)
+    errors: list[dict[str, Any]] = []
+    log_probs: list[float] = []
+    for case in tqdm(cases, desc=f"parse ({parser.name})", file=sys.stderr, disable=not progress):
+        start = time.perf_counter()
+        parsed = parser.parse(case.answer, case.asked, case.context)
+        latencies.append((time.perf_counter() - start) * 1000)
+        predicted = expected_label(parsed.kind, parsed.value)
+        ok = predicted == case.expected
+        log_probs.append(math.log(_prob_of(parsed, case.expected)))
+        for key in ("all", f"kind:{case.asked.kind}", f"domain:{case.domain}"):
+            totals[key] += 1
+            correct[key] += int(ok)
+        confusion[_label_text(case.expected)][_label_text(predicted)] += 1
+        if isinstance(case.asked, AskFeatures):
+            exp = set(case.expected.get("features", ()))
+            got = set(predicted.get("features", ()))
+            for f in case.asked.features:
+                counts = feature_counts[f]
+                counts["tp"] += int(f in exp and f in got)
+                counts["fp"] += int(f not in exp and f in got)
+                counts["fn"] += int(f in exp and f not in got)
+        if not ok:
+            top = sorted(parsed.probabilities, key=lambda vp: -vp[1])[:3]
+            errors.append(
+                {
+                    "id": case.id,
+                    "domain": case.domain,
+                    "kind": case.asked.kind,
+                    "answer": case.answer,
+                    "expected": case.expected,
+                    "parsed": predicted,
+                    "probability": round(max(p for _, p in parsed.probabilities), 4),
+                    "top": [
+                        [_label_text(expected_label(parsed.kind, v)), round(p, 4)] for v, p in top
+                    ],
+                }
+            )
+    per_feature: dict[str, dict[str, float]] = {}
+    for f, c in sorted(feature_counts.items()):
+        precision = c["tp"] / (c["tp"] + c["fp"]) if c["tp"] + c["fp"] else 0.0
+        recall = c["tp"] / (c["tp"] + c["fn"]) if c["tp"] + c["fn"] else 0.0
+        f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        per_feature[f] = {
+            "precision": round(precision, 4),
+            "recall": round(recall, 4),
+            "f1": round(f1, 4),
+            "support": c["tp"] + c["fn"],
+        }
+
+    def acc(prefix: str) -> dict[str, float]:
+        return {
+            k[len(prefix) :]: round(correct[k] / totals[k], 4)
+            for k in sorted(totals)
+            if k.startswith(prefix)
+        }
+
+    report = {
+        "parser": parser.name,
+        "n": totals["all"],
+        "accuracy": round(correct["all"] / totals["all"], 4) if totals["all"] else 0.0,
+        "accuracy_by_kind": acc("kind:"),
+        "accuracy_by_domain": acc("domain:"),
+        "per_feature": per_feature,
+        "confusion": {e: dict(sorted(p.items())) for e, p in sorted(confusion.items())},
+        "latency_ms": {
+            "p50": round(_percentile(latencies, 0.5), 2),
+            "p95": round(_percentile(latencies, 0.95), 2),
+            "mean": round(sum(latencies) / len(latencies), 2),
+        },
+        "mean_log_prob_expected": round(sum(log_probs) / len(log_probs), 4),
+    }
+    return report, errors
+
+
+def plot_confusion(confusion: dict[str, dict[str, int]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = sorted(set(confusion) | {p for row in confusion.values() for p in row})
+    index = {label: i for i, label in enumerate(labels)}
+    grid = [[0] * len(labels) for _ in labels]
+    for exp, row in confusion.items():
+        for pred, count in row.items():
+            grid[index[exp]][index[pred]] = count
+    size = max(6.0, 0.28 * len(labels) + 3)
+    fig, ax = plt.subplots(figsize=(size, size))
+    ax.imshow(grid, cmap="Blues")
+    ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=6)
+    ax.set_yticks(range(len(labels)), labels, fontsize=6)
+    ax.set_xlabel("parsed")
+    ax.set_ylabel("expected")
+    ax.set_title(title)
+    for i, row_values in enumerate(grid):
+        for j, count in enumerate(row_values):
+            if count:
+                ax.text(j, i, str(count), ha="center", va="center", fontsize=5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="clarify eval parse",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--dataset", type=Path, required=True, help="JSONL file of cases")
+    ap.add_argument("--out", type=Path, required=True, help="folder for the report")
+    ap.add_argument("--parser", choices=PARSERS, default="lm")
+    ap.add_argument(
+        "--fail-under", type=float, default=None, help="exit 1 when accuracy is below this (0..1)"
+    )
+    ap.add_argument(
+        "--domain-dir",
+        type=Path,
+        action="append",
+        default=[],
+        help="folder of extra domain JSON files (repeatable)",
+    )
+    ap.add_argument(
+        "--sample",
+        type=int,
+        default=None,
+        help="evaluate an evenly spaced subsample of this many cases",
+    )
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None, parser: AnswerParser | None = None) -> int:
+    """Run the eval; `parser` overrides --parser (tests pass one built on a fake model)."""
+    args = build_arg_parser().parse_args(argv)
+    if args.fail_under is not None and not 0 <= args.fail_under <= 1:
+        print(f"--fail-under must lie in [0, 1], got {args.fail_under}", file=sys.stderr)
+        return 2
+    try:
+        cases = load_cases(args.dataset, args.domain_dir)
+    except EvalCaseError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.sample is not None and 0 < args.sample < len(cases):
+        step = len(cases) / args.sample
+        cases = [cases[int(i * step)] for i in range(args.sample)]
+    chosen = parser if parser is not None else make_parser(args.parser, args.threads)
+    report, errors = evaluate(cases, chosen, progress=not args.no_progress)
+    report["dataset"] = str(args.dataset)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    with (args.out / "errors.jsonl").open("w", encoding="utf-8") as fh:
+        for err in errors:
+            fh.write(json.dumps(err) + "\n")
+    plot_confusion(
+        report["confusion"],
+        args.out / "confusion.png",
+        f"{chosen.name} on {args.dataset.name}: {report['accuracy']:.1%}",
+    )
+    lat = report["latency_ms"]
+    print(
+        f"{chosen.name}: accuracy {report['accuracy']:.1%} on {report['n']} cases "
+        f"({', '.join(f'{k} {v:.1%}' for k, v in report['accuracy_by_kind'].items())}); "
+        f"latency p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms; report in {args.out}"
+    )
+    if args.fail_under is not None and report["accuracy"] < args.fail_under:
+        print(
+            f"accuracy {report['accuracy']:.4f} is below --fail-under {args.fail_under}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
