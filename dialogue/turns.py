@@ -146,7 +146,7 @@ def _after_feedback(turn: Turn, language: Language) -> None:
     policy = s.settings.make_policy()
     question = None
     if policy.considers(s.belief, moment):
-        ranked = s.ranked_questions(obj)
+        ranked = s.ranked_questions(obj, after_feedback=True)
         question = policy.choose(s.belief, ranked, moment, s.rng())
     if question is None:
         _propose_next(turn)
