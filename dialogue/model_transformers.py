@@ -15,12 +15,15 @@ prefix cache once, and each batch row starts with the prompt's last token.
 from __future__ import annotations
 
 import logging
+import shutil
+import tempfile
 import threading
 import time
 import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from dialogue._errors import ModelError
@@ -307,6 +310,31 @@ def _common_prefix_len(a: Sequence[int], b: Sequence[int]) -> int:
     return n
 
 
+def _bfloat16_copy(directory: Path) -> Path:
+    """A bfloat16 copy of the converted weights beside them (half the bytes to read at start-up),
+    written once, atomically, the first time bfloat16 is asked for."""
+    import torch
+    from transformers import AutoModelForCausalLM
+
+    target = directory / "bfloat16"
+    if (target / "model.safetensors").is_file():
+        return target
+    model = AutoModelForCausalLM.from_pretrained(
+        directory, local_files_only=True, dtype=torch.bfloat16
+    )
+    staging = Path(tempfile.mkdtemp(prefix=".bfloat16-", dir=directory))
+    try:
+        model.save_pretrained(staging)
+        try:
+            staging.rename(target)
+        except OSError:
+            if not (target / "model.safetensors").is_file():
+                raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return target
+
+
 def load_model(
     *,
     cache_dir: str | os.PathLike[str] | None = None,
@@ -321,7 +349,7 @@ def load_model(
     candidates, where bfloat16 stayed within 0.3 of float32 with the same rankings.
     """
     import torch
-    from transformers import AutoModelForCausalLM, AutoTokenizer
+    from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
 
     if dtype not in ("bfloat16", "float32"):
         raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
@@ -332,9 +360,12 @@ def load_model(
     torch.set_num_threads(threads)
     directory = ensure_converted(cache_dir)
     try:
-        tokenizer = AutoTokenizer.from_pretrained(directory, local_files_only=True)
+        # The fast tokenizer class directly: AutoTokenizer's class resolution costs about a second
+        # of start-up for the same object.
+        tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
+        weights_dir = _bfloat16_copy(directory) if dtype == "bfloat16" else directory
         model: Any = AutoModelForCausalLM.from_pretrained(
-            directory, local_files_only=True, dtype=getattr(torch, dtype)
+            weights_dir, local_files_only=True, dtype=getattr(torch, dtype)
         )
     except (OSError, ValueError) as exc:
         raise ModelError(f"could not load the converted model from {directory}: {exc}") from exc
