@@ -24,8 +24,8 @@ run: $(STAMP)
 	$(VENV)/bin/clarify serve --host $(HOST) --port $(PORT)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check inference dialogue evals tests
-	$(VENV)/bin/ruff format --check inference dialogue evals tests
+	$(VENV)/bin/ruff check inference dialogue evals tests examples
+	$(VENV)/bin/ruff format --check inference dialogue evals tests examples
 
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy

@@ -16,10 +16,17 @@ from dialogue import turns
 from dialogue.language import Language
 from dialogue.session import Session, SessionSettings, creation_event
 
-FEATURE_WORDS = {"color": "the colour", "colour": "the colour", "material": "what it's made of",
-                 "type": "what kind of thing it is", "fabric": "the fabric",
-                 "garment": "the kind of garment", "category": "what kind of food it is",
-                 "packaging": "the packaging", "size": "how big it is"}
+FEATURE_WORDS = {
+    "color": "the colour",
+    "colour": "the colour",
+    "material": "what it's made of",
+    "type": "what kind of thing it is",
+    "fabric": "the fabric",
+    "garment": "the kind of garment",
+    "category": "what kind of food it is",
+    "packaging": "the packaging",
+    "size": "how big it is",
+}
 
 
 def reply_to(session: Session, tree: inf.Tree) -> str:
@@ -29,16 +36,18 @@ def reply_to(session: Session, tree: inf.Tree) -> str:
         value = inf.SimulatedPerson(tree).truthful_value(domain, q)
         if isinstance(q, inf.FeatureQuestion):
             words = [FEATURE_WORDS.get(f, f) for f in q.features if f in value]
-            return "none of that, I just like it there" if not words else \
-                "mostly " + " and ".join(words)
+            return (
+                "none of that, I just like it there"
+                if not words
+                else "mostly " + " and ".join(words)
+            )
         if isinstance(q, inf.LocationQuestion):
             return f"it belongs on the {domain.location(str(value)).label}"
         return "yes, exactly" if value == "yes" else "no, not really"
     assert session.proposal is not None
     obj, robot = session.proposal
     wanted = tree.location_of(domain.object(obj))
-    return "looks good" if wanted == robot else \
-        f"no, put it on the {domain.location(wanted).label}"
+    return "looks good" if wanted == robot else f"no, put it on the {domain.location(wanted).label}"
 
 
 def main() -> None:
@@ -66,8 +75,10 @@ def main() -> None:
             print(f"robot:  {reply.text}")
         for event in turn.events:
             if event.type == "asked":
-                print(f"        [{event.payload['question']['kind']} question, gain "
-                      f"{event.payload['gain']:.2f} nats, worded by {event.payload['path']}]")
+                print(
+                    f"        [{event.payload['question']['kind']} question, gain "
+                    f"{event.payload['gain']:.2f} nats, worded by {event.payload['path']}]"
+                )
         session = turn.session
         if session.done:
             break

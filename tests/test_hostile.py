@@ -21,8 +21,11 @@ from dialogue.session import Session, SessionSettings, creation_event
 from evals.parse_eval import load_cases
 
 ROOT = Path(__file__).resolve().parents[1]
-HOSTILE = [json.loads(line) for line in
-           (ROOT / "evals" / "datasets" / "hostile.jsonl").read_text().splitlines() if line]
+HOSTILE = [
+    json.loads(line)
+    for line in (ROOT / "evals" / "datasets" / "hostile.jsonl").read_text().splitlines()
+    if line
+]
 
 
 def test_corpus_is_big_and_nasty():
@@ -81,8 +84,13 @@ def test_no_answer_makes_a_hypothesis_certain(language, domain_name):
         p = turn.session.belief.posterior_array
         assert np.all(p > 0) and np.all(p < 1)
         assert turn.events[0].type == "answered"
-        proposal_session = turns.begin(Session.replay("cd" * 16, [creation_event(
-            base.domain, SessionSettings(policy="never"))]))
+        proposal_session = turns.begin(
+            Session.replay(
+                "cd" * 16, [creation_event(base.domain, SessionSettings(policy="never"))]
+            )
+        )
         chat_turn = turns.chat(proposal_session.session, case["answer"][:2000], language)
-        assert all(e.type in ("accepted", "corrected", "said", "proposed", "asked")
-                   for e in chat_turn.events)
+        assert all(
+            e.type in ("accepted", "corrected", "said", "proposed", "asked")
+            for e in chat_turn.events
+        )

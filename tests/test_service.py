@@ -258,19 +258,28 @@ def test_never_asks_what_the_person_just_showed(client):
     for _ in range(6):
         s = client.get(f"/v1/sessions/{sid}").json()
         if s["pending_question"] is not None:
-            client.post(f"/v1/sessions/{sid}/answers", json={"answer": "unsure"}
-                        if s["pending_question"]["kind"] != "feature" else {"features": []})
+            client.post(
+                f"/v1/sessions/{sid}/answers",
+                json={"answer": "unsure"}
+                if s["pending_question"]["kind"] != "feature"
+                else {"features": []},
+            )
             continue
         obj, loc = s["proposal"]["object"], s["proposal"]["location"]
         other = next(x["id"] for x in s["domain"]["locations"] if x["id"] != loc)
-        client.post(f"/v1/sessions/{sid}/observations",
-                    json={"kind": "correction", "object": obj, "location": other})
+        client.post(
+            f"/v1/sessions/{sid}/observations",
+            json={"kind": "correction", "object": obj, "location": other},
+        )
     events = client.get(f"/v1/sessions/{sid}/events").json()
     asked = [e for e in events if e["type"] == "asked"]
     assert asked
     for event in asked:
-        before = next(e for e in reversed(events[: event["seq"] - 1])
-                      if e["type"] in ("corrected", "accepted"))
+        before = next(
+            e
+            for e in reversed(events[: event["seq"] - 1])
+            if e["type"] in ("corrected", "accepted")
+        )
         q = event["payload"]["question"]
         assert q["kind"] != "location"
         assert not (q["kind"] == "state" and q["object"] == before["payload"]["object"])
