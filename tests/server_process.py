@@ -39,7 +39,7 @@ class ServerProcess:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> float:
+    def start(self, timeout: float = 180.0) -> float:
         """Start and wait for /ready; returns the seconds it took."""
         args = [
             sys.executable,

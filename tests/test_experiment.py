@@ -57,7 +57,8 @@ SMALL: dict[str, Any] = {
             "objects_per_episode": 5,
             "policies": ["never", "eig@0.05"],
             "answer_forms": ["structured"],
-            "question_kinds": ["feature", "location"],
+            "question_kinds": ["feature", "state", "location"],
+            "candidates": "all",
         },
     ],
 }
@@ -296,6 +297,23 @@ def test_prior_trees_split_on_their_subset_everywhere():
         assert len(sets) == 1
 
 
+def test_after_feedback_never_asks_what_the_person_just_showed():
+    domain = inf.load_domain("dishwasher")
+    order = [o.name for o in domain.objects]
+    placements = {order[0]: "Q1", order[1]: "Q3"}
+    after = ex.candidate_set(
+        domain, order[1], order, inf.questions.QUESTION_KINDS, "after-feedback", placements
+    )
+    assert not any(isinstance(q, inf.LocationQuestion) for q in after)
+    states = [q for q in after if isinstance(q, inf.StateQuestion)]
+    assert states == [inf.StateQuestion(order[0], "Q1")]
+    assert all(q.object == order[1] for q in after if not isinstance(q, inf.StateQuestion))
+    everything = ex.candidate_set(
+        domain, order[1], order, inf.questions.QUESTION_KINDS, "all", placements
+    )
+    assert everything == inf.candidate_questions(domain, order[1], order)
+
+
 def test_mean_ci_known_values():
     stat = ex.mean_ci([1.0, 2.0, 3.0])
     assert stat["mean"] == 2.0 and stat["sd"] == 1.0
@@ -363,6 +381,7 @@ def _bad(path: str, value: Any) -> dict[str, Any]:
         (_bad("answer_forms.0.evidence", "soft"), "answer_forms[0].evidence: needs a 'parser'"),
         (_bad("grids.0.policies", ["eig@9"]), "grids[0].policies[0]: names no policy"),
         (_bad("grids.1.question_kinds", ["why"]), "grids[1].question_kinds[0]"),
+        (_bad("grids.1.candidates", "some"), "grids[1].candidates: must be one of"),
         (_bad("grids.1.episodes", 2.5), "grids[1].episodes"),
         (_bad("user_model.alpha", 1.0), "user_model.alpha"),
         (_bad("hypotheses.explicit_size", 1), "hypotheses.explicit_size"),

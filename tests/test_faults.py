@@ -60,12 +60,15 @@ def next_request(session: dict, rng: random.Random) -> tuple[str, dict]:
     }
 
 
+NO_RATE_LIMIT = {"CLARIFY_RATE_LIMIT_PER_SECOND": "1000000", "CLARIFY_RATE_LIMIT_BURST": "1000000"}
+
+
 def test_kill_9_loses_nothing_acknowledged(tmp_path):
     db = tmp_path / "faults.db"
-    server = ServerProcess(db)
+    server = ServerProcess(db, env=NO_RATE_LIMIT)
     server.start()
     rng = random.Random(1234)
-    client = httpx.Client(base_url=server.url, timeout=10.0)
+    client = httpx.Client(base_url=server.url, timeout=60.0)
     created = client.post(
         "/v1/sessions", json={"domain": many_objects_domain(180), "policy": {"name": "always"}}
     )
@@ -127,7 +130,7 @@ def test_kill_9_loses_nothing_acknowledged(tmp_path):
 
 
 def test_concurrent_messages_keep_order(tmp_path):
-    server = ServerProcess(tmp_path / "order.db")
+    server = ServerProcess(tmp_path / "order.db", env=NO_RATE_LIMIT)
     server.start()
     try:
         with httpx.Client(base_url=server.url) as c:

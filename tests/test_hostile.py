@@ -51,6 +51,14 @@ def language(request):
     return languages(request)
 
 
+def cases_for(language: Language, domain_name: str) -> list[dict]:
+    """Every case with grounding; with the model (about a second a call on this CPU), the
+    cases of the session's own domain, so each hostile text still goes through once."""
+    if language.model is None:
+        return HOSTILE
+    return [c for c in HOSTILE if c["domain"] == domain_name]
+
+
 def session_with_question(domain_name: str) -> Session:
     domain = inf.load_domain(domain_name)
     first = creation_event(domain, SessionSettings(policy="always"))
@@ -79,7 +87,7 @@ def test_parser_output_stays_in_the_closed_set(language):
 def test_no_answer_makes_a_hypothesis_certain(language, domain_name):
     base = session_with_question(domain_name)
     assert base.pending is not None
-    for case in HOSTILE:
+    for case in cases_for(language, domain_name):
         turn = turns.answer_text(base, case["answer"][:2000], language)
         p = turn.session.belief.posterior_array
         assert np.all(p > 0) and np.all(p < 1)
