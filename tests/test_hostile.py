@@ -52,11 +52,12 @@ def language(request):
 
 
 def cases_for(language: Language, domain_name: str) -> list[dict]:
-    """Every case with grounding; with the model (about a second a call on this CPU), the
-    cases of the session's own domain, so each hostile text still goes through once."""
+    """Every case with grounding; with the model (up to a second a call on this CPU), every
+    fourth case of the session's own domain. Every text goes through the model once in
+    test_parser_output_stays_in_the_closed_set."""
     if language.model is None:
         return HOSTILE
-    return [c for c in HOSTILE if c["domain"] == domain_name]
+    return [c for c in HOSTILE if c["domain"] == domain_name][::4]
 
 
 def session_with_question(domain_name: str) -> Session:
