@@ -35,7 +35,7 @@ def _domain(n: int) -> dict[str, object]:
 
 
 async def _session(client: httpx.AsyncClient, policy: str) -> dict[str, object]:
-    r = await client.post("/v1/sessions", json={"domain": _domain(180), "policy": {"name": policy}})
+    r = await client.post("/v1/sessions", json={"domain": _domain(40), "policy": {"name": policy}})
     r.raise_for_status()
     return dict(r.json()["session"])
 
