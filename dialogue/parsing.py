@@ -209,8 +209,8 @@ def asked_for(question: Question, domain: Domain, text: str = "") -> Asked:
         label = domain.location(question.location).label
         return AskConfirm(f"Is the {question.object} in the right place at the {label}?")
     condition = " ".join(value for _, value in question.condition)
-    label = domain.location(question.target).label
-    return AskConfirm(f"Do {condition} items go to the {label}?")
+    # `target` is already a label: a location's or a group's ("top rack").
+    return AskConfirm(f"Do {condition} items go to the {question.target}?")
 
 
 # ---------------------------------------------------------------- the closed output type

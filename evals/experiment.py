@@ -16,7 +16,9 @@ and writes to the output folder:
   answer text and parse, belief on the truth);
 - `results.md`: the tables;
 - `belief.png` (belief on the true preference over steps, by policy, one panel per domain, as
-  the paper's Figures 6 and 8) and `tradeoff.png` (corrections against questions per policy);
+  the paper's Figures 6 and 8), `errors.png` (P(wrong placement) by step), `tradeoff.png`
+  (corrections against questions per policy), all for the first grid's first person and answer
+  form, and `answer-forms-<grid>.png` for every grid with several answer forms;
 - `timing.json`: wall-clock time (kept out of `results.json`, which a seed fully determines).
 
 Design choices (documented in evals/RESULTS.md):
@@ -37,6 +39,11 @@ Design choices (documented in evals/RESULTS.md):
   under every policy and answer form, so differences between policies are paired.
 - **Held-out objects.** Every feature-value combination not among the episode's objects; the
   learned preference is the robot's `best_location` after the episode.
+- **Candidate questions.** The robot asks right after the person handled an object. By default
+  (`candidates: "after-feedback"`) it follows the product's loop (`dialogue/session.py`): never
+  where that object goes or whether it is right where the person just left it, but feature and
+  hypothesis questions about it and state questions about the other objects placed so far.
+  `candidates: "all"` offers every candidate about the object (`inference.candidate_questions`).
 """
 
 from __future__ import annotations
@@ -179,6 +186,8 @@ class PolicySpec:
 
 
 ParserName = Literal["grounded", "lm"]
+CandidateRule = Literal["after-feedback", "all"]
+CANDIDATE_RULES = ("after-feedback", "all")
 EvidenceMode = Literal["soft", "top"]
 
 
@@ -250,6 +259,7 @@ class GridSpec:
     answer_forms: tuple[AnswerForm, ...]
     objects_per_episode: int | None
     question_kinds: tuple[str, ...] = QUESTION_KINDS
+    candidates: CandidateRule = "after-feedback"
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -261,6 +271,7 @@ class GridSpec:
             "answer_forms": [f.name for f in self.answer_forms],
             "objects_per_episode": self.objects_per_episode,
             "question_kinds": list(self.question_kinds),
+            "candidates": self.candidates,
         }
 
 
@@ -320,6 +331,7 @@ TOP_KEYS = {
     "people",
     "policies",
     "question_kinds",
+    "candidates",
     "answer_forms",
     "effort",
     "grids",
@@ -327,6 +339,7 @@ TOP_KEYS = {
 GRID_KEYS = {
     "name",
     "question_kinds",
+    "candidates",
     "domains",
     "episodes",
     "people",
@@ -373,6 +386,7 @@ def parse_config(data: Any, source: str = "<memory>") -> ExperimentConfig:
         "answer_forms": top.get("answer_forms", [{"name": "structured"}]),
         "objects_per_episode": top.get("objects_per_episode"),
         "question_kinds": top.get("question_kinds", list(QUESTION_KINDS)),
+        "candidates": top.get("candidates", "after-feedback"),
     }
     # Top-level people, policies and answer forms: grids may name them instead of repeating them.
     people = _parse_people(v, defaults["people"], "people", {})
@@ -411,6 +425,9 @@ def parse_config(data: Any, source: str = "<memory>") -> ExperimentConfig:
                 _parse_forms(v, merged["answer_forms"], where("answer_forms"), known_forms),
                 per,
                 _parse_kinds(v, merged["question_kinds"], where("question_kinds")),
+                "all"
+                if v.choice(merged["candidates"], CANDIDATE_RULES, where("candidates")) == "all"
+                else "after-feedback",
             )
         )
     names = [g.name for g in grids]
@@ -998,6 +1015,35 @@ def make_text_reader(form: AnswerForm) -> _Reader:
     return read
 
 
+def candidate_set(
+    domain: Domain,
+    name: str,
+    order: Sequence[str],
+    kinds: Sequence[str],
+    rule: CandidateRule,
+    placements: Mapping[str, str],
+) -> list[Question]:
+    """The questions the robot may ask right after the person handled `name`.
+
+    'all': every candidate of `kinds` about `name` (`inference.candidate_questions`).
+    'after-feedback': the product's rule (`dialogue.session.Session.ranked_questions`): never
+    ask where `name` goes or whether it is right where the person just left it; feature and
+    hypothesis questions about `name`, and state questions about the other objects placed so
+    far, at their current places.
+    """
+    if rule == "all":
+        return inf.candidate_questions(domain, name, order, kinds)
+    own = [k for k in kinds if k in ("feature", "hypothesis")]
+    questions: list[Question] = (
+        list(inf.candidate_questions(domain, name, order, own)) if own else []
+    )
+    if "state" in kinds:
+        questions += [
+            inf.StateQuestion(other, loc) for other, loc in placements.items() if other != name
+        ]
+    return questions
+
+
 def location_table(belief: Belief, objects: Sequence[DomainObject]) -> FloatArray:
     """P(location | object) for many objects, rows in `objects` order.
 
@@ -1055,6 +1101,7 @@ def run_one(
     config: ExperimentConfig,
     episode: int,
     question_kinds: Sequence[str] = QUESTION_KINDS,
+    candidates: CandidateRule = "after-feedback",
 ) -> dict[str, Any]:
     """One pass over the scenario's objects; returns the episode's record (steps and metrics)."""
     domain, truth = scenario.domain, scenario.truth
@@ -1069,6 +1116,7 @@ def run_one(
     belief = scenario.initial_belief(config.user_model)
     prior_mass = scenario.truth_mass(belief)
     steps: list[dict[str, Any]] = []
+    placements: dict[str, str] = {}
     counts = dict.fromkeys(QUESTION_KINDS, 0)
     corrections = errors = final_wrong = last_wrong = parse_errors = dropped = 0
     effort = 0.0
@@ -1089,8 +1137,10 @@ def run_one(
             last_wrong = t
         if final != wanted:
             final_wrong += 1
+        placements[name] = final
         ranked = _LazyRanking(
-            belief, inf.candidate_questions(domain, name, scenario.order, question_kinds)
+            belief,
+            candidate_set(domain, name, scenario.order, question_kinds, candidates, placements),
         )
         question = policy.choose(belief, ranked, moment, policy_rng)
         step: dict[str, Any] = {
@@ -1183,7 +1233,16 @@ def _run_task(config: ExperimentConfig, task: _Task) -> tuple[_Task, list[dict[s
             base, config.hypotheses, config.seed, episode, grid.objects_per_episode
         )
         for policy in grid.policies:
-            record = run_one(scenario, person, policy, reader, config, episode, grid.question_kinds)
+            record = run_one(
+                scenario,
+                person,
+                policy,
+                reader,
+                config,
+                episode,
+                grid.question_kinds,
+                grid.candidates,
+            )
             records.append(
                 {
                     "grid": grid.name,
@@ -1578,7 +1637,8 @@ def write_markdown(config: ExperimentConfig, cells: Sequence[dict[str, Any]], pa
                         if grid.objects_per_episode is None
                         else f"{grid.objects_per_episode} drawn from the feature-value pool"
                     )
-                    + f". Question kinds: {', '.join(grid.question_kinds)}.",
+                    + f". Question kinds: {', '.join(grid.question_kinds)}"
+                    + f" (candidates: {grid.candidates}).",
                     "",
                     *summary_tables(cells, grid, person.name, form.name),
                     "**All metrics**",

@@ -420,3 +420,19 @@ def test_asked_for_builds_the_parsers_view_of_core_questions() -> None:
     assert asked_for(LocationQuestion("cup"), DISH) == DISH_PLACES
     state = asked_for(StateQuestion("yellow glass cup", "Q1"), DISH)
     assert isinstance(state, AskConfirm) and "top rack, left" in state.text
+
+
+def test_asked_for_a_hypothesis_about_a_location_group():
+    from dialogue.parsing import AskConfirm, asked_for
+    from inference import HypothesisQuestion, load_domain
+
+    domain = load_domain("dishwasher")
+    q = HypothesisQuestion(
+        "yellow glass cup",
+        (("material", "glass"),),
+        ("Q1", "Q3"),
+        "left side",
+        ("yellow glass cup",),
+    )
+    asked = asked_for(q, domain)
+    assert isinstance(asked, AskConfirm) and "left side" in asked.text
