@@ -223,22 +223,12 @@ class Session:
         return self.next_object is None and self.pending is None and self.proposal is None
 
     def ranked_questions(self, obj: str, after_feedback: bool = False) -> list[inf.ScoredQuestion]:
-        """Candidates about `obj` ranked by information gain.
-
-        Right after the person accepted or moved `obj`, asking where it goes or whether it is
-        right there would ask what they just showed; the state questions then are about the
-        other objects already placed ("is the blue mug placed correctly?").
-        """
-        if not after_feedback:
-            return inf.rank_questions(
-                self.belief, inf.candidate_questions(self.domain, obj, self.order)
-            )
-        questions: list[inf.Question] = list(
-            inf.candidate_questions(self.domain, obj, self.order, kinds=("feature", "hypothesis"))
-        )
-        questions += [
-            inf.StateQuestion(other, loc) for other, loc in self.placements.items() if other != obj
-        ]
+        """Candidates about `obj` by information gain; right after feedback on `obj`, the
+        follow-up candidates (`inference.follow_up_questions`)."""
+        if after_feedback:
+            questions = inf.follow_up_questions(self.domain, obj, self.order, self.placements)
+        else:
+            questions = inf.candidate_questions(self.domain, obj, self.order)
         return inf.rank_questions(self.belief, questions)
 
     def rng(self) -> np.random.Generator:

@@ -62,6 +62,7 @@ from .questions import (
     ScoredQuestion,
     candidate_questions,
     expected_information_gain,
+    follow_up_questions,
     rank_questions,
 )
 from .simulate import Step, Trace, run_episode
@@ -110,6 +111,7 @@ __all__ = [
     "candidate_questions",
     "domain_to_json",
     "expected_information_gain",
+    "follow_up_questions",
     "initial_belief",
     "load_domain",
     "make_policy",

@@ -7,7 +7,7 @@ array operations, which is what keeps a turn under a millisecond on the tree fam
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -82,6 +82,20 @@ def candidate_questions(
                     seen.add(key)
                     out.append(HypothesisQuestion(obj, condition, tuple(locations), label, covers))
     return out
+
+
+def follow_up_questions(
+    domain: Domain, obj: str, scene: Sequence[str], placed: Mapping[str, str]
+) -> list[Question]:
+    """The candidates right after the person accepted or moved `obj`.
+
+    Asking where `obj` goes, or whether it is right where the person just left it, would ask
+    what they just showed; the state questions are about the objects placed before instead
+    ("is the blue mug placed correctly?").
+    """
+    questions = candidate_questions(domain, obj, scene, kinds=("feature", "hypothesis"))
+    questions += [StateQuestion(other, loc) for other, loc in placed.items() if other != obj]
+    return questions
 
 
 def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> FloatArray:

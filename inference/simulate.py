@@ -26,7 +26,7 @@ from .explicit import ExplicitBelief
 from .family import FamilyBelief
 from .person import SimulatedPerson
 from .policy import Moment, Policy
-from .questions import candidate_questions, rank_questions
+from .questions import follow_up_questions, rank_questions
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +101,7 @@ def run_episode(
     belief = initial_belief(domain, user_model)
     order = list(objects) if objects is not None else [o.name for o in domain.objects]
     steps = []
+    placed: dict[str, str] = {}
     for name in order:
         obj = domain.object(name)
         robot = belief.best_location(obj)
@@ -108,8 +109,9 @@ def run_episode(
         belief = belief.observe(reaction)
         moment: Moment = "correction" if isinstance(reaction, Correction) else "acceptance"
         human = reaction.human if isinstance(reaction, Correction) else robot
+        placed[name] = human
         ranked = (
-            rank_questions(belief, candidate_questions(domain, name, order))
+            rank_questions(belief, follow_up_questions(domain, name, order, placed))
             if policy.considers(belief, moment)
             else []
         )
