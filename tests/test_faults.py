@@ -69,21 +69,30 @@ def test_kill_9_loses_nothing_acknowledged(tmp_path):
     server.start()
     rng = random.Random(1234)
     client = httpx.Client(base_url=server.url, timeout=60.0)
-    created = client.post(
-        "/v1/sessions", json={"domain": many_objects_domain(180), "policy": {"name": "always"}}
-    )
-    session = created.json()["session"]
-    sid = session["id"]
+
+    def new_session() -> dict:
+        r = client.post(
+            "/v1/sessions", json={"domain": many_objects_domain(180), "policy": {"name": "always"}}
+        )
+        assert r.status_code == 201, r.text
+        return r.json()["session"]
+
+    session = new_session()
     acked = session["event_count"]
     kills = 0
     try:
         while kills < 5:
-            killer = threading.Timer(rng.uniform(0.3, 1.2), server.kill)
+            killer = threading.Timer(rng.uniform(0.1, 0.6), server.kill)
             killer.start()
             pending: tuple[str, dict, str] | None = None
             while True:
                 if session["done"]:
-                    break
+                    try:
+                        fresh = new_session()  # keep going until the fifth kill
+                    except httpx.HTTPError:
+                        pending = None  # killed while creating: the old session is checked
+                        break
+                    session, acked = fresh, fresh["event_count"]
                 path, body = next_request(session, rng)
                 key = uuid.uuid4().hex
                 pending = (path, body, key)
@@ -100,6 +109,7 @@ def test_kill_9_loses_nothing_acknowledged(tmp_path):
             kills += 1
             assert sqlite3.connect(db).execute("PRAGMA integrity_check").fetchone()[0] == "ok"
             server.start()
+            sid = session["id"]
             events = client.get(f"/v1/sessions/{sid}/events").json()
             seqs = [e["seq"] for e in events]
             assert seqs == list(range(1, len(seqs) + 1)), "gap or duplicate in the log"
@@ -121,8 +131,6 @@ def test_kill_9_loses_nothing_acknowledged(tmp_path):
                 assert bars(replayed) == bars(session)
                 session = replayed
             acked = session["event_count"]
-            if session["done"]:
-                break
     finally:
         client.close()
         server.stop()
