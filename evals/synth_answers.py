@@ -13,6 +13,8 @@ import argparse
 import hashlib
 import json
 from collections.abc import Sequence
+from functools import cache
+from importlib import resources
 from itertools import combinations
 from pathlib import Path
 from typing import Any
@@ -374,8 +376,10 @@ def location_answer(
 def generate(n: int, rng: np.random.Generator) -> list[dict[str, Any]]:
     """`n` cases in the eval-case schema, spread over domains and question kinds."""
     domains = all_domains()
+    held_out = held_out_answers()
     rows: list[dict[str, Any]] = []
-    for i in range(n):
+    while len(rows) < n:
+        i = len(rows)
         domain = domains[int(rng.integers(len(domains)))]
         objects = list(domain.all_objects())
         obj = objects[int(rng.integers(len(objects)))]
@@ -402,8 +406,27 @@ def generate(n: int, rng: np.random.Generator) -> list[dict[str, Any]]:
             offered_locs = [(loc.id, loc.label) for loc in domain.locations]
             text, expected = location_answer(rng, domain, offered_locs)
             question = {"kind": "location", "locations": dict(offered_locs)}
+        if normalise_answer(text) in held_out:
+            continue  # the eval sets stay held out: an answer they contain is drawn again
         rows.append({**base, "question": question, "answer": text, "expected": expected})
     return rows
+
+
+def normalise_answer(text: str) -> str:
+    return " ".join(text.casefold().split())
+
+
+@cache
+def held_out_answers() -> frozenset[str]:
+    """Every answer of the shipped eval sets, normalised: never part of training data."""
+    folder = resources.files("evals") / "datasets"
+    out: set[str] = set()
+    for path in folder.iterdir():
+        if path.name.endswith(".jsonl"):
+            for line in path.read_text(encoding="utf-8").splitlines():
+                if line.strip():
+                    out.add(normalise_answer(str(json.loads(line)["answer"])))
+    return frozenset(out)
 
 
 def rows_hash(rows: Sequence[dict[str, Any]]) -> str:
