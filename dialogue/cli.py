@@ -166,6 +166,33 @@ def _experiment(args: argparse.Namespace, rest: list[str]) -> int:
     return experiment_main(rest)
 
 
+def _train_parser(args: argparse.Namespace) -> int:
+    """Regenerate the templated dev answers and refit the parser's calibration (not run by
+    setup or CI; the result is committed with its provenance)."""
+    from dialogue.parse_training import main as fit_main
+    from evals.synth_answers import main as synth_main
+
+    work = Path(args.work_dir)
+    dev = work / "synth-fit.jsonl"
+    code = synth_main(["--n", str(args.n), "--seed", str(args.seed), "--out", str(dev)])
+    if code:
+        return code
+    return fit_main(
+        [
+            "--dev",
+            str(dev),
+            "--domain-dir",
+            str(work / "domains"),
+            "--seed",
+            str(args.seed),
+            "--steps",
+            str(args.steps),
+            "--out",
+            args.out,
+        ]
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clarify", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -216,6 +243,14 @@ def build_parser() -> argparse.ArgumentParser:
     chat.add_argument("--database", default=None, help="keep the log in this SQLAlchemy URL")
     chat.add_argument("--no-model", action="store_true")
     chat.set_defaults(run=_chat)
+
+    train = sub.add_parser("train-parser", help="refit the answer parser's calibration")
+    train.add_argument("--n", type=int, default=300, help="templated dev answers to draw")
+    train.add_argument("--seed", type=int, default=7)
+    train.add_argument("--steps", type=int, default=2000)
+    train.add_argument("--work-dir", default="runs/fit")
+    train.add_argument("--out", default="dialogue/adapters/parse_calibration.json")
+    train.set_defaults(run=_train_parser)
 
     key = sub.add_parser("hash-key", help="print the SHA-256 hash to configure an API key with")
     key.add_argument("key")
