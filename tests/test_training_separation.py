@@ -20,8 +20,11 @@ def norm(text: str) -> str:
 def test_no_eval_answer_is_in_the_training_data():
     # The documented fit: python -m evals.synth_answers --n 300 --seed 7 (see the calibration's
     # provenance); larger draws of the same generator are checked too.
-    training = {norm(row["answer"]) for seed in (7, 0, 1) for row in
-                generate(2000 if seed != 7 else 300, np.random.default_rng(seed))}
+    training = {
+        norm(row["answer"])
+        for seed in (7, 0, 1)
+        for row in generate(2000 if seed != 7 else 300, np.random.default_rng(seed))
+    }
     for name in EVAL_FILES:
         for line in (ROOT / "evals" / "datasets" / name).read_text().splitlines():
             answer = norm(json.loads(line)["answer"])
