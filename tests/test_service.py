@@ -50,7 +50,6 @@ def test_create_session_proposes_the_first_object(client):
 
 
 def test_inline_domain_and_its_errors(client):
-    domain = client.get("/v1/sessions").json()  # warm
     from inference import domain_to_json, load_domain
 
     inline = domain_to_json(load_domain("pantry"))
@@ -60,7 +59,7 @@ def test_inline_domain_and_its_errors(client):
     r = client.post("/v1/sessions", json={"domain": inline})
     assert r.status_code == 422
     assert "objects[0].features.size" in r.json()["detail"] and "gigantic" in r.json()["detail"]
-    assert domain == []
+    assert len(client.get("/v1/sessions").json()) == 1  # the refused one was not stored
 
 
 @pytest.mark.parametrize(
