@@ -27,12 +27,7 @@ def belief_out(session: Session, every_object: bool = False) -> schemas.BeliefOu
     summary = belief_summary(session.belief)
     # Only the objects still to place: the full table is GET /belief's, not every turn's.
     todo = [o for o in session.domain.objects if every_object or o.name not in session.placements]
-    table = session.belief.location_table(todo)
-    ids = session.domain.location_ids
-    predictive = {
-        o.name: dict(zip(ids, row.tolist(), strict=True))
-        for o, row in zip(todo, table, strict=True)
-    }
+    predictive = session.belief.location_distributions(todo)
     return schemas.BeliefOut(
         kind=summary["kind"],
         entropy=summary["entropy"],

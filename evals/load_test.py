@@ -25,9 +25,11 @@ import httpx
 import inference as inf
 
 
-def _domain(n: int) -> dict[str, object]:
+def many_objects_domain(n: int) -> dict[str, object]:
+    """The laundry domain with its first `n` feature-value combinations as objects (inline)."""
     domain = inf.load_domain("laundry")
     data = inf.domain_to_json(domain)
+    data["name"] = "laundry-many"
     data["objects"] = [
         {"name": o.name, "features": o.as_dict()} for o in list(domain.all_objects())[:n]
     ]
@@ -35,7 +37,9 @@ def _domain(n: int) -> dict[str, object]:
 
 
 async def _session(client: httpx.AsyncClient, policy: str) -> dict[str, object]:
-    r = await client.post("/v1/sessions", json={"domain": _domain(40), "policy": {"name": policy}})
+    r = await client.post(
+        "/v1/sessions", json={"domain": many_objects_domain(40), "policy": {"name": policy}}
+    )
     r.raise_for_status()
     return dict(r.json()["session"])
 

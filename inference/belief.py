@@ -6,7 +6,6 @@ belief, replay a log, or try an answer hypothetically (which is what information
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from typing import Self
@@ -65,13 +64,17 @@ class Belief(ABC):
             return np.zeros((0, len(self.domain.locations)))
         return np.stack([self.predict(LocationOf(o)) for o in objs])
 
-    def location_distributions(self) -> dict[str, dict[str, float]]:
-        """The predictive location distribution of every object in the domain."""
-        table = self.location_table(self.domain.objects)
+    def location_distributions(
+        self, objs: Sequence[DomainObject] | None = None
+    ) -> dict[str, dict[str, float]]:
+        """Object name -> predictive location distribution, for `objs` (default: every object
+        of the domain), computed in one `location_table` call."""
+        chosen = self.domain.objects if objs is None else objs
+        table = self.location_table(chosen)
         ids = self.domain.location_ids
         return {
             o.name: dict(zip(ids, row.tolist(), strict=True))
-            for o, row in zip(self.domain.objects, table, strict=True)
+            for o, row in zip(chosen, table, strict=True)
         }
 
     # -- the public surface built on those
@@ -129,9 +132,3 @@ def binary_entropy(p: FloatArray) -> FloatArray:
     with np.errstate(divide="ignore", invalid="ignore"):
         h = -(np.where(q > 0, q * np.log(q), 0.0) + np.where(q < 1, (1 - q) * np.log1p(-q), 0.0))
     return np.asarray(h, dtype=np.float64)
-
-
-def log_sum_exp_or_neg_inf(values: Sequence[float]) -> float:
-    if not values:
-        return -math.inf
-    return float(np.logaddexp.reduce(np.asarray(values, dtype=np.float64)))

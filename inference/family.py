@@ -22,7 +22,7 @@ from typing import Self
 
 import numpy as np
 
-from .belief import Belief, FloatArray, binary_entropy, entropy_of, log_normalize
+from .belief import Belief, FloatArray, entropy_of, log_normalize
 from .compiled import IntArray
 from .domain import Domain, DomainObject, Leaf, Node, Split, TreeFamily
 from .evidence import UserModel
@@ -372,7 +372,7 @@ class FamilyBelief(Belief):
         return out
 
 
-__all__ = ["FamilyBelief", "FamilyStructure", "binary_entropy"]
+__all__ = ["FamilyBelief", "FamilyStructure", "enumerate_family_trees"]
 
 
 def enumerate_family_trees(domain: Domain, limit: int = 200_000) -> Domain:

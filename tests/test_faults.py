@@ -11,21 +11,11 @@ import uuid
 import httpx
 import pytest
 
-import inference as inf
+from evals.load_test import many_objects_domain
 
 from .server_process import ServerProcess
 
 pytestmark = pytest.mark.slow
-
-
-def many_objects_domain(n: int) -> dict:
-    domain = inf.load_domain("laundry")
-    data = inf.domain_to_json(domain)
-    data["name"] = "laundry-many"
-    data["objects"] = [
-        {"name": o.name, "features": o.as_dict()} for o in list(domain.all_objects())[:n]
-    ]
-    return data
 
 
 def bars(session: dict) -> list:
