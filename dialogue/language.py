@@ -25,11 +25,21 @@ class Language:
     """Phrasing and parsing with a model, or templates and grounding alone when `model` is None."""
 
     def __init__(
-        self, model: LanguageModel | None, *, phrase_with_model: bool = True, concurrency: int = 1
+        self,
+        model: LanguageModel | None,
+        *,
+        phrase_with_model: bool = True,
+        concurrency: int = 1,
+        phrase_wait_s: float = 1.0,
     ) -> None:
+        if phrase_wait_s < 0:
+            raise ValueError(f"phrase_wait_s must be >= 0, got {phrase_wait_s!r}")
         self.model = model
         # Bounds how many requests use the model at once; the rest wait in their worker thread.
         self._slots = threading.BoundedSemaphore(concurrency)
+        self.concurrency = concurrency
+        # A robot should not wait long for the wording of a question: past this, the template.
+        self.phrase_wait_s = phrase_wait_s
         self.phrase_with_model = phrase_with_model and model is not None
         self._parser: LMParser | GroundedParser = (
             LMParser(model) if model is not None else GroundedParser()
@@ -43,8 +53,14 @@ class Language:
         if self.model is None or not self.phrase_with_model:
             text = template_text(question, domain)
             return PhrasedQuestion(question, text, "template", "phrasing by template", text)
-        with self._slots:
+        if not self._slots.acquire(timeout=self.phrase_wait_s):
+            text = template_text(question, domain)
+            reason = f"the model was busy for {self.phrase_wait_s:g} s: phrasing by template"
+            return PhrasedQuestion(question, text, "template", reason, text)
+        try:
             return phrase_question(question, domain, self.model, rng_seed=seed)
+        finally:
+            self._slots.release()
 
     def parse(self, text: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
         if self.model is None:

@@ -1,8 +1,9 @@
 """Sessions for the service: a cache of replayed sessions, one lock per session, the store.
 
-Messages to one session are applied one at a time and in order (an asyncio lock per session);
-model and database work runs in worker threads, so the event loop stays free while the model
-works, and the model itself is guarded by a bounded semaphore inside `Language`.
+Messages to one session are applied one at a time and in order (an asyncio lock per session).
+A request's model work, rendering and database write run together in one worker thread (one
+hop off the event loop per request, not one per step), so the loop stays free while the model
+works; the model itself is guarded by a bounded semaphore inside `Language`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from dialogue.store import EventStore, SequenceConflict
 from dialogue.turns import Turn, begin
 
 TurnFn = Callable[[Session, Language], Turn]
+Render = Callable[[Turn], str]
+Idem = tuple[str, str, int] | None
 
 
 class NotReadyError(SessionError):
@@ -39,11 +42,40 @@ class NotReadyError(SessionError):
         super().__init__("the language model is still loading; try again shortly", 503)
 
 
+class BusyError(SessionError):
+    """More free-text requests are waiting for the model than it could read in good time."""
+
+    def __init__(self) -> None:
+        super().__init__("the language model is busy; try again shortly", 503)
+
+
 class SessionManager:
     def __init__(
-        self, store: EventStore, *, domains_dir: Path | None = None, cache_size: int = 256
+        self,
+        store: EventStore,
+        render: Render,
+        *,
+        domains_dir: Path | None = None,
+        cache_size: int = 256,
+        turn_threads: int = 4,
+        text_queue: int = 8,
     ) -> None:
+        """`render` turns a turn into the response body, which is also what an Idempotency-Key
+        stores, so both are the same bytes.
+
+        Structured turns run on `turn_threads` worker threads: they are CPU work under one GIL,
+        and more threads than that only contend (measured: 16 threads served 480-550 turns/s
+        where 4 served 640). Requests with free text for the model run on their own threads, at
+        most `text_queue` at once (running or waiting for the model); past that they get 503 at
+        once rather than wait many model-seconds in line."""
+        if turn_threads < 1 or text_queue < 1:
+            raise ValueError(
+                f"turn_threads and text_queue must be >= 1, got {turn_threads}, {text_queue}"
+            )
         self.store = store
+        self.render = render
+        self._turn_threads = anyio.CapacityLimiter(turn_threads)
+        self._text_threads = anyio.CapacityLimiter(text_queue)
         self.domains_dir = domains_dir
         self.language: Language | None = None
         self._cache: OrderedDict[str, tuple[Session, str | None]] = OrderedDict()
@@ -78,22 +110,26 @@ class SessionManager:
         domain: inf.Domain,
         settings: SessionSettings,
         order: list[str] | None,
-        idem: tuple[str, str, int] | None = None,
-        render: Callable[[Turn], str] | None = None,
-    ) -> Turn:
-        session_id = uuid.uuid4().hex
-        first = creation_event(domain, settings, tuple(order) if order is not None else None)
-        first.created_at = time.time()
-        session = Session.replay(session_id, [first])
-        first.belief = session.last_belief
-        turn = await anyio.to_thread.run_sync(begin, session)  # proposes only: no model call
-        events = [first, *turn.events]
-        stored = _idem_tuple(idem, render, turn)
-        await anyio.to_thread.run_sync(
-            lambda: self.store.create(session_id, owner, domain.name, events, stored)
-        )
+        idem: Idem = None,
+    ) -> str:
+        """Create and store a session with its first proposal; returns the rendered turn."""
+
+        def work() -> tuple[Turn, str]:
+            session_id = uuid.uuid4().hex
+            first = creation_event(domain, settings, tuple(order) if order is not None else None)
+            first.created_at = time.time()
+            session = Session.replay(session_id, [first])
+            first.belief = session.last_belief
+            turn = begin(session)  # proposes only: no model call
+            body = self.render(turn)
+            self.store.create(
+                session_id, owner, domain.name, [first, *turn.events], _stored(idem, body)
+            )
+            return turn, body
+
+        turn, body = await anyio.to_thread.run_sync(work, limiter=self._turn_threads)
         self._remember(turn.session, owner)
-        return turn
+        return body
 
     async def get(self, session_id: str, owner: str | None, admin: bool = False) -> Session:
         cached = self._cached(session_id)
@@ -130,22 +166,32 @@ class SessionManager:
         owner: str | None,
         fn: TurnFn,
         admin: bool = False,
-        idem: tuple[str, str, int] | None = None,
-        render: Callable[[Turn], str] | None = None,
-    ) -> Turn:
-        """Apply one request to a session: compute, store in one transaction, then swap in."""
+        idem: Idem = None,
+        *,
+        reads_text: bool = False,
+    ) -> str:
+        """Apply one request to a session: compute, render, store in one transaction, then swap
+        the new state in; returns the rendered turn. `reads_text`: the request carries free
+        text for the model to read (its own, bounded, threads)."""
         language = self.require_language()
+        threads = self._text_threads if reads_text else self._turn_threads
+        if reads_text and threads.available_tokens == 0:
+            raise BusyError()
         async with self._lock(session_id):
             session = await self.get(session_id, owner, admin)
-            turn = await anyio.to_thread.run_sync(fn, session, language)
-            stored = _idem_tuple(idem, render, turn)
-            try:
+
+            def work() -> tuple[Turn, str]:
+                turn = fn(session, language)
+                body = self.render(turn)
+                stored = _stored(idem, body)
                 if turn.events:
-                    await anyio.to_thread.run_sync(
-                        lambda: self.store.append(session_id, turn.events, session.seq, stored)
-                    )
+                    self.store.append(session_id, turn.events, session.seq, stored)
                 elif stored is not None:
-                    await anyio.to_thread.run_sync(lambda: self.store.remember_response(*stored))
+                    self.store.remember_response(*stored)
+                return turn, body
+
+            try:
+                turn, body = await anyio.to_thread.run_sync(work, limiter=threads)
             except SequenceConflict:
                 # Another process wrote to this session: forget our copy so the next request
                 # replays the log, and let the client retry.
@@ -154,7 +200,7 @@ class SessionManager:
                 raise
             owner_of = self._cached(session_id)
             self._remember(turn.session, owner_of[1] if owner_of else owner)
-            return turn
+            return body
 
     # ------------------------------------------------------------------ cache
 
@@ -176,10 +222,8 @@ class SessionManager:
                     self._locks.pop(old, None)
 
 
-def _idem_tuple(
-    idem: tuple[str, str, int] | None, render: Callable[[Turn], str] | None, turn: Turn
-) -> tuple[str, str, int, str] | None:
-    if idem is None or render is None:
+def _stored(idem: Idem, body: str) -> tuple[str, str, int, str] | None:
+    if idem is None:
         return None
     key, request_hash, status = idem
-    return key, request_hash, status, render(turn)
+    return key, request_hash, status, body

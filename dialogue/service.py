@@ -51,6 +51,7 @@ def _load_language(app: FastAPI, settings: Settings) -> None:
                 model,
                 phrase_with_model=settings.phrase_with_model,
                 concurrency=settings.model_concurrency,
+                phrase_wait_s=settings.phrase_wait_s,
             )
         else:
             language = Language(None)
@@ -84,7 +85,12 @@ def create_app(
         app.state.store = store
         app.state.load_error = None
         app.state.manager = SessionManager(
-            store, domains_dir=config.domains_dir, cache_size=config.session_cache_size
+            store,
+            _render,
+            domains_dir=config.domains_dir,
+            cache_size=config.session_cache_size,
+            turn_threads=config.turn_threads,
+            text_queue=config.text_queue,
         )
         if language is not None:
             app.state.manager.language = language
@@ -294,7 +300,9 @@ async def _send_json(
     await send({"type": "http.response.body", "body": payload})
 
 
-def get_manager(request: Request) -> SessionManager:
+# Dependencies are `async def` because FastAPI runs a plain `def` dependency in the thread
+# pool: three thread hops per request for three attribute reads.
+async def get_manager(request: Request) -> SessionManager:
     manager: SessionManager = request.app.state.manager
     return manager
 
@@ -302,7 +310,7 @@ def get_manager(request: Request) -> SessionManager:
 ManagerDep = Annotated[SessionManager, Depends(get_manager)]
 
 
-def get_owner(request: Request) -> str | None:
+async def get_owner(request: Request) -> str | None:
     """The principal a session belongs to (no keys configured: everyone is the same owner)."""
     owner: str | None = getattr(request.state, "owner", None)
     return owner
@@ -311,7 +319,7 @@ def get_owner(request: Request) -> str | None:
 OwnerDep = Annotated[str | None, Depends(get_owner)]
 
 
-def get_admin(request: Request) -> bool:
+async def get_admin(request: Request) -> bool:
     return bool(getattr(request.state, "admin", False))
 
 
@@ -366,6 +374,12 @@ def _render(turn: turns.Turn) -> str:
     return views.turn_out(turn).model_dump_json()
 
 
+def _turn_response(body: str, status: int = 200) -> Response:
+    # The body was rendered from schemas.TurnOut already (in the worker thread, and stored
+    # under the Idempotency-Key if one came): sent as it is, not validated and dumped again.
+    return Response(body, status_code=status, media_type="application/json")
+
+
 def _install_routes(app: FastAPI) -> None:
     @app.get("/health", response_model=schemas.HealthOut, tags=["ops"])
     async def health() -> dict[str, str]:
@@ -397,7 +411,7 @@ def _install_routes(app: FastAPI) -> None:
     @app.post("/v1/sessions", status_code=201, response_model=schemas.TurnOut, tags=["sessions"])
     async def create_session(
         body: schemas.SessionCreate, manager: ManagerDep, owner: OwnerDep, idem: IdempotencyDep
-    ) -> schemas.TurnOut:
+    ) -> Response:
         domain = manager.resolve_domain(body.domain)
         settings = SessionSettings(
             policy=body.policy.name,
@@ -408,10 +422,12 @@ def _install_routes(app: FastAPI) -> None:
             epsilon=body.user_model.epsilon,
             feature_likelihood=body.user_model.feature_likelihood,
         )
-        turn = await manager.create(
-            owner, domain, settings, body.objects, idem.stored(201) if idem else None, _render
+        return _turn_response(
+            await manager.create(
+                owner, domain, settings, body.objects, idem.stored(201) if idem else None
+            ),
+            201,
         )
-        return views.turn_out(turn)
 
     @app.get("/v1/sessions", response_model=list[schemas.SessionSummaryOut], tags=["sessions"])
     async def list_sessions(
@@ -460,16 +476,17 @@ def _install_routes(app: FastAPI) -> None:
         owner: OwnerDep,
         admin: AdminDep,
         idem: IdempotencyDep,
-    ) -> schemas.TurnOut:
-        turn = await manager.run(
-            session_id,
-            owner,
-            lambda s, lang: turns.chat(s, body.text, lang),
-            admin,
-            idem.stored(200) if idem else None,
-            _render,
+    ) -> Response:
+        return _turn_response(
+            await manager.run(
+                session_id,
+                owner,
+                lambda s, lang: turns.chat(s, body.text, lang),
+                admin,
+                idem.stored(200) if idem else None,
+                reads_text=True,
+            )
         )
-        return views.turn_out(turn)
 
     @app.post(
         "/v1/sessions/{session_id}/observations", response_model=schemas.TurnOut, tags=["robot"]
@@ -481,17 +498,15 @@ def _install_routes(app: FastAPI) -> None:
         owner: OwnerDep,
         admin: AdminDep,
         idem: IdempotencyDep,
-    ) -> schemas.TurnOut:
+    ) -> Response:
         def apply(s: Any, lang: Language) -> turns.Turn:
             if isinstance(body, schemas.StateIn):
                 return turns.observe_state(s, body.placements, lang)
             location = body.location if isinstance(body, schemas.CorrectionIn) else None
             return turns.observe(s, body.kind, body.object, location, lang)
 
-        return views.turn_out(
-            await manager.run(
-                session_id, owner, apply, admin, idem.stored(200) if idem else None, _render
-            )
+        return _turn_response(
+            await manager.run(session_id, owner, apply, admin, idem.stored(200) if idem else None)
         )
 
     @app.post("/v1/sessions/{session_id}/answers", response_model=schemas.TurnOut, tags=["robot"])
@@ -502,7 +517,7 @@ def _install_routes(app: FastAPI) -> None:
         owner: OwnerDep,
         admin: AdminDep,
         idem: IdempotencyDep,
-    ) -> schemas.TurnOut:
+    ) -> Response:
         given = [
             k for k in ("features", "answer", "location", "text") if getattr(body, k) is not None
         ]
@@ -519,9 +534,14 @@ def _install_routes(app: FastAPI) -> None:
                 value = body.answer if body.answer is not None else body.location
             return turns.answer_structured(s, value, lang)
 
-        return views.turn_out(
+        return _turn_response(
             await manager.run(
-                session_id, owner, apply, admin, idem.stored(200) if idem else None, _render
+                session_id,
+                owner,
+                apply,
+                admin,
+                idem.stored(200) if idem else None,
+                reads_text=body.text is not None,
             )
         )
 

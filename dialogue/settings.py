@@ -22,6 +22,12 @@ class Settings(BaseSettings):
     phrase_with_model: bool = True
     model_threads: int = Field(default=2, ge=1, le=64)
     model_concurrency: int = Field(default=1, ge=1, le=16)
+    # Free-text requests at once (reading or waiting for the model); more get 503 at once.
+    text_queue: int = Field(default=8, ge=1, le=1024)
+    # Worker threads for structured turns (CPU work under one GIL: more only contend).
+    turn_threads: int = Field(default=4, ge=1, le=64)
+    # How long a question's wording may wait for a busy model before the template is used.
+    phrase_wait_s: float = Field(default=1.0, ge=0, le=60)
     session_cache_size: int = Field(default=256, ge=1)
     max_body_bytes: int = Field(default=1_000_000, ge=1_000)
     max_text_chars: int = Field(default=2_000, ge=10)
@@ -32,7 +38,9 @@ class Settings(BaseSettings):
     admin_keys: str = ""
     rate_limit_per_second: float = Field(default=200.0, gt=0)
     rate_limit_burst: int = Field(default=400, ge=1)
-    max_in_flight: int = Field(default=128, ge=1)
+    # Past this many /v1 requests at once the server answers 503 + Retry-After at once rather
+    # than queue: at ~1.5 ms of CPU per structured turn, 64 queued is ~100 ms of waiting.
+    max_in_flight: int = Field(default=64, ge=1)
 
     def key_entries(self) -> tuple[list[str], list[str]]:
         def split(text: str) -> list[str]:

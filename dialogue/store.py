@@ -1,14 +1,18 @@
 """The event log in a SQL database (SQLite by default, PostgreSQL by URL), through SQLAlchemy.
 
 Each request's events are written in one transaction, committed before the response is sent.
-SQLite runs in WAL mode with synchronous=FULL, so an acknowledged event survives `kill -9`.
+SQLite runs in WAL mode with synchronous=NORMAL by default, so an acknowledged event survives
+`kill -9` of the server (FULL, a setting, also survives power loss). SQLite has one writer at a
+time: this process's writers take turns on a lock rather than in SQLite's busy-wait sleeps.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +26,7 @@ from sqlalchemy import (
     Table,
     Text,
     UniqueConstraint,
+    bindparam,
     create_engine,
     event,
     func,
@@ -30,7 +35,7 @@ from sqlalchemy import (
     text,
     update,
 )
-from sqlalchemy.engine import Connection, Engine
+from sqlalchemy.engine import Connection, Engine, make_url
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
 from dialogue._errors import DialogueError
@@ -72,6 +77,11 @@ idempotency = Table(
 )
 
 
+# The hot statements, built once (SQLAlchemy still caches their compiled form per dialect).
+_LAST_SEQ = select(func.max(events.c.seq)).where(events.c.session_id == bindparam("session_id"))
+_INSERT_EVENT = insert(events)
+
+
 class StoreError(DialogueError):
     """The database failed or refused a write."""
 
@@ -103,10 +113,13 @@ class EventStore:
         if mode not in ("NORMAL", "FULL", "EXTRA"):
             raise StoreError(f"sqlite synchronous must be NORMAL, FULL or EXTRA, got {mode!r}")
         try:
-            self.engine: Engine = create_engine(url, future=True, pool_pre_ping=True)
-        except (SQLAlchemyError, ValueError) as exc:
+            self.engine: Engine = create_engine(url, future=True, **_pool_options(url))
+        except (SQLAlchemyError, ValueError, TypeError) as exc:
             raise StoreError(f"cannot open database {url!r}: {exc}") from exc
-        if self.engine.dialect.name == "sqlite":
+        sqlite = self.engine.dialect.name == "sqlite"
+        self._writer_lock = threading.Lock() if sqlite else None
+        self._writer: Connection | None = None
+        if sqlite:
             event.listen(self.engine, "connect", lambda conn, _record: _sqlite_pragmas(conn, mode))
         try:
             metadata.create_all(self.engine)
@@ -114,7 +127,27 @@ class EventStore:
             raise StoreError(f"cannot create tables in {url!r}: {exc}") from exc
 
     def close(self) -> None:
+        if self._writer_lock is not None:
+            with self._writer_lock:
+                if self._writer is not None:
+                    self._writer.close()
+                    self._writer = None
         self.engine.dispose()
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[Connection]:
+        """One write transaction. SQLite has a single writer anyway, so this process keeps one
+        writer connection and its writers take turns on a lock: no busy-wait sleeps inside
+        SQLite and no pool checkout per write. Other databases: a pooled connection."""
+        if self._writer_lock is None:
+            with self.engine.begin() as conn:
+                yield conn
+            return
+        with self._writer_lock:
+            if self._writer is None or self._writer.closed or self._writer.invalidated:
+                self._writer = self.engine.connect()
+            with self._writer.begin():
+                yield self._writer
 
     def ping(self) -> bool:
         try:
@@ -136,7 +169,7 @@ class EventStore:
     ) -> None:
         now = time.time()
         try:
-            with self.engine.begin() as conn:
+            with self._writing() as conn:
                 conn.execute(
                     insert(sessions).values(
                         id=session_id, owner=owner, domain=domain, created_at=now
@@ -157,10 +190,8 @@ class EventStore:
         """Append events that follow `after_seq`; fails whole if anyone else wrote first."""
         now = time.time()
         try:
-            with self.engine.begin() as conn:
-                last = conn.execute(
-                    select(func.max(events.c.seq)).where(events.c.session_id == session_id)
-                ).scalar_one()
+            with self._writing() as conn:
+                last = conn.execute(_LAST_SEQ, {"session_id": session_id}).scalar_one()
                 if last != after_seq:
                     raise SequenceConflict(
                         f"session {session_id} is at event {last}, not {after_seq}"
@@ -173,7 +204,7 @@ class EventStore:
             raise StoreError(f"cannot append events: {exc}") from exc
 
     def delete(self, session_id: str) -> bool:
-        with self.engine.begin() as conn:
+        with self._writing() as conn:
             result = conn.execute(
                 update(sessions)
                 .where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
@@ -187,7 +218,7 @@ class EventStore:
     ) -> None:
         if new_events:
             conn.execute(
-                insert(events),
+                _INSERT_EVENT,
                 [
                     {
                         "session_id": session_id,
@@ -267,10 +298,24 @@ class EventStore:
     def remember_response(self, key: str, request_hash: str, status: int, body: str) -> None:
         """For requests that write no events (kept with the events otherwise)."""
         try:
-            with self.engine.begin() as conn:
+            with self._writing() as conn:
                 self._remember(conn, (key, request_hash, status, body), time.time())
         except IntegrityError:
             pass
+
+
+def _pool_options(url: str) -> dict[str, Any]:
+    """A server's connections can go stale (pre-ping); a local SQLite file's cannot, and it gets
+    enough pooled connections for the worker threads that none is opened per request."""
+    try:
+        parsed = make_url(url)
+    except (SQLAlchemyError, ValueError):
+        return {}  # create_engine names the problem
+    if parsed.get_backend_name() != "sqlite":
+        return {"pool_pre_ping": True}
+    if parsed.database in (None, "", ":memory:"):
+        return {}
+    return {"pool_size": 16, "max_overflow": 48}
 
 
 def _sqlite_pragmas(dbapi_connection: Any, synchronous: str) -> None:

@@ -2,16 +2,38 @@
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from typing import Any
 
 import inference as inf
 from dialogue import schemas
-from dialogue.session import PendingQuestion, Session, belief_summary
+from dialogue.session import PendingQuestion, Session
 from dialogue.turns import Reply, Turn
 from inference.simulate import question_to_json
 
+# Every response carries the session's domain, which never changes: built once per domain object
+# (kept alive here, so an id is never reused while its entry lives).
+_DOMAIN_OUT: OrderedDict[int, tuple[inf.Domain, schemas.DomainOut]] = OrderedDict()
+_DOMAIN_OUT_SIZE = 512
+_DOMAIN_OUT_LOCK = threading.Lock()
+
 
 def domain_out(domain: inf.Domain) -> schemas.DomainOut:
+    with _DOMAIN_OUT_LOCK:
+        hit = _DOMAIN_OUT.get(id(domain))
+        if hit is not None and hit[0] is domain:
+            _DOMAIN_OUT.move_to_end(id(domain))
+            return hit[1]
+    out = _build_domain_out(domain)
+    with _DOMAIN_OUT_LOCK:
+        _DOMAIN_OUT[id(domain)] = (domain, out)
+        while len(_DOMAIN_OUT) > _DOMAIN_OUT_SIZE:
+            _DOMAIN_OUT.popitem(last=False)
+    return out
+
+
+def _build_domain_out(domain: inf.Domain) -> schemas.DomainOut:
     return schemas.DomainOut(
         name=domain.name,
         description=domain.description,
@@ -24,7 +46,7 @@ def domain_out(domain: inf.Domain) -> schemas.DomainOut:
 
 
 def belief_out(session: Session, every_object: bool = False) -> schemas.BeliefOut:
-    summary = belief_summary(session.belief)
+    summary = session.last_belief  # belief_summary(session.belief), kept by every event
     # Only the objects still to place: the full table is GET /belief's, not every turn's.
     todo = [o for o in session.domain.objects if every_object or o.name not in session.placements]
     predictive = session.belief.location_distributions(todo)

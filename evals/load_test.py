@@ -1,28 +1,41 @@
-"""Load test of the service on loopback: throughput and latency, and behaviour past capacity.
+"""Load test of the service on loopback: capacity, latency, and behaviour at twice capacity.
 
-    python -m evals.load_test [--url URL] [--seconds 10] [--concurrency 16] [--chat]
+    python -m evals.load_test [--url URL] [--seconds 10] [--concurrency 16] [--chat] [--overload]
 
 Without --url it starts `clarify serve` itself (structured runs with --no-model; --chat loads
-the real model). Structured turns are observations that accept the robot's proposal (policy
-`never`), each on its own session so sessions do not queue behind each other's locks; chat turns
-post free text that the model must read. With --overload it then offers twice the measured
-capacity and counts the answers by status, checking /health all the while.
+the real model) and also reports the server's CPU time per turn. Structured turns are
+observations that accept the robot's proposal (policy `never`), each client on its own session
+so that sessions do not queue behind each other's locks; chat turns post free text that the
+model must read.
+
+Capacity is measured closed-loop: `concurrency` clients, each sending its next turn when the
+last is answered. With --overload it then offers twice that capacity open-loop (arrivals on a
+fixed schedule, whether or not earlier ones were answered, as real robots would send them) and
+counts the answers by status while probing /health.
+
+The client is aiohttp: on these 2 shared cores httpx's client spent 1.4-2.5 ms of CPU per
+request, more than the server spends on a turn, so it measured itself as much as the server.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import statistics
 import sys
 import tempfile
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-import httpx
+import aiohttp
 
 import inference as inf
+
+CHAT_TEXT = "yes, that's the right spot"
 
 
 def many_objects_domain(n: int) -> dict[str, object]:
@@ -36,82 +49,164 @@ def many_objects_domain(n: int) -> dict[str, object]:
     return data
 
 
-async def _session(client: httpx.AsyncClient, policy: str) -> dict[str, object]:
-    r = await client.post(
-        "/v1/sessions", json={"domain": many_objects_domain(40), "policy": {"name": policy}}
-    )
-    r.raise_for_status()
-    return dict(r.json()["session"])
+@dataclass
+class Tally:
+    """What one phase saw: latencies of answered turns, statuses, /health probes."""
+
+    latencies: list[float] = field(default_factory=list)
+    statuses: Counter[int] = field(default_factory=Counter)
+    no_retry_after: int = 0
+    health: list[float | None] = field(default_factory=list)  # probe latency, None if it failed
+    elapsed: float = 0.0
+
+    def record(self, status: int, headers: Any, seconds: float) -> None:
+        self.statuses[status] += 1
+        if status == 200:
+            self.latencies.append(seconds)
+        elif status >= 500 and "Retry-After" not in headers:
+            self.no_retry_after += 1
+
+    def summary(self) -> dict[str, Any]:
+        lat = sorted(self.latencies)
+        probes = [h for h in self.health if h is not None]
+        return {
+            "turns_per_s": len(lat) / self.elapsed if self.elapsed else 0.0,
+            "p50_ms": statistics.median(lat) * 1e3 if lat else float("nan"),
+            "p95_ms": lat[int(0.95 * (len(lat) - 1))] * 1e3 if lat else float("nan"),
+            "ok": len(lat),
+            "statuses": dict(sorted(self.statuses.items())),
+            "5xx_without_retry_after": self.no_retry_after,
+            "health_ok": len(probes),
+            "health_probes": len(self.health),
+            "health_max_ms": max(probes) * 1e3 if probes else float("nan"),
+        }
 
 
-async def run_load(
-    url: str, seconds: float, concurrency: int, chat: bool, rate: float | None = None
-) -> dict[str, object]:
-    limits = httpx.Limits(max_connections=concurrency * 2, max_keepalive_connections=concurrency)
-    async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits) as client:
-        sessions = [await _session(client, "never") for _ in range(concurrency)]
-        latencies: list[float] = []
-        statuses: Counter[int] = Counter()
-        retry_after_missing = 0
+class Driver:
+    """Sessions and turns over one aiohttp client session."""
+
+    def __init__(self, client: aiohttp.ClientSession, chat: bool) -> None:
+        self.client = client
+        self.chat = chat
+        self.domain = many_objects_domain(40)
+
+    async def _create(self) -> tuple[int, Any, bytes]:
+        body = {"domain": self.domain, "policy": {"name": "never"}}
+        async with self.client.post("/v1/sessions", json=body) as r:
+            return r.status, r.headers, await r.read()
+
+    async def first_session(self) -> dict[str, Any]:
+        status, _, payload = await self._create()
+        if status != 201:
+            raise RuntimeError(f"creating a session gave {status}: {payload[:200]!r}")
+        return dict(json.loads(payload)["session"])
+
+    async def next_session(self, tally: Tally) -> dict[str, Any] | None:
+        """A fresh session when one is used up; None if the server would not create one now."""
+        status, headers, payload = await self._create()
+        if status == 201:
+            return dict(json.loads(payload)["session"])
+        tally.record(status, headers, 0.0)
+        return None
+
+    async def turn(self, session: dict[str, Any], tally: Tally) -> dict[str, Any]:
+        """One turn on `session`; returns the session as it is afterwards."""
+        proposal = session.get("proposal")
+        if not isinstance(proposal, dict):
+            return await self.next_session(tally) or session
+        sid = session["id"]
+        if self.chat:
+            path, body = f"/v1/sessions/{sid}/messages", {"text": CHAT_TEXT}
+        else:
+            path = f"/v1/sessions/{sid}/observations"
+            body = {"kind": "acceptance", "object": proposal["object"]}
+        start = time.perf_counter()
+        async with self.client.post(path, json=body) as r:
+            payload = await r.read()
+            tally.record(r.status, r.headers, time.perf_counter() - start)
+        return dict(json.loads(payload)["session"]) if r.status == 200 else session
+
+    async def probe_health(self, tally: Tally, until: float) -> None:
+        while time.perf_counter() < until:
+            start = time.perf_counter()
+            try:
+                timeout = aiohttp.ClientTimeout(total=5.0)
+                async with self.client.get("/health", timeout=timeout) as r:
+                    await r.read()
+                    tally.health.append(time.perf_counter() - start if r.status == 200 else None)
+            except (aiohttp.ClientError, TimeoutError):
+                tally.health.append(None)
+            await asyncio.sleep(0.2)
+
+
+async def closed_loop(url: str, seconds: float, concurrency: int, chat: bool) -> dict[str, Any]:
+    """`concurrency` clients, each sending its next turn as soon as the last is answered."""
+    tally = Tally()
+    connector = aiohttp.TCPConnector(limit=concurrency + 4)
+    async with aiohttp.ClientSession(url, connector=connector) as client:
+        driver = Driver(client, chat)
+        sessions = await asyncio.gather(*(driver.first_session() for _ in range(concurrency)))
         deadline = time.perf_counter() + seconds
-        interval = concurrency / rate if rate else 0.0
 
-        async def worker(i: int) -> None:
-            nonlocal retry_after_missing
-            session = sessions[i]
-            next_at = time.perf_counter()
+        async def worker(session: dict[str, Any]) -> None:
             while time.perf_counter() < deadline:
-                if interval:
-                    await asyncio.sleep(max(0.0, next_at - time.perf_counter()))
-                    next_at += interval
-                proposal = session.get("proposal")
-                if not isinstance(proposal, dict):
-                    session = sessions[i] = await _session(client, "never")
-                    continue
-                sid = session["id"]
-                start = time.perf_counter()
-                if chat:
-                    r = await client.post(
-                        f"/v1/sessions/{sid}/messages", json={"text": "yes, that's the right spot"}
-                    )
-                else:
-                    r = await client.post(
-                        f"/v1/sessions/{sid}/observations",
-                        json={"kind": "acceptance", "object": proposal["object"]},
-                    )
-                statuses[r.status_code] += 1
-                if r.status_code == 200:
-                    latencies.append(time.perf_counter() - start)
-                    session = sessions[i] = dict(r.json()["session"])
-                elif r.status_code >= 500 and "retry-after" not in r.headers:
-                    retry_after_missing += 1
-
-        async def health_probe() -> list[int]:
-            codes = []
-            while time.perf_counter() < deadline:
-                try:
-                    codes.append((await client.get("/health", timeout=5.0)).status_code)
-                except httpx.HTTPError:
-                    codes.append(0)
-                await asyncio.sleep(0.2)
-            return codes
+                session = await driver.turn(session, tally)
 
         started = time.perf_counter()
-        probe = asyncio.create_task(health_probe())
-        await asyncio.gather(*(worker(i) for i in range(concurrency)))
-        health = await probe
-        elapsed = time.perf_counter() - started
-    lat = sorted(latencies)
-    return {
-        "turns_per_s": len(lat) / elapsed,
-        "p50_ms": statistics.median(lat) * 1e3 if lat else float("nan"),
-        "p95_ms": lat[int(0.95 * (len(lat) - 1))] * 1e3 if lat else float("nan"),
-        "ok": len(lat),
-        "statuses": dict(statuses),
-        "5xx_without_retry_after": retry_after_missing,
-        "health_ok": sum(c == 200 for c in health),
-        "health_probes": len(health),
-    }
+        probe = asyncio.create_task(driver.probe_health(tally, deadline))
+        await asyncio.gather(*(worker(s) for s in sessions))
+        tally.elapsed = time.perf_counter() - started
+        await probe
+    return tally.summary()
+
+
+async def open_loop(
+    url: str, seconds: float, rate: float, chat: bool, max_outstanding: int = 1024
+) -> dict[str, Any]:
+    """Arrivals at `rate` per second on a fixed schedule, each on an idle session, answered or
+    not; an arrival that finds `max_outstanding` requests unanswered is counted as not sent."""
+    tally = Tally()
+    connector = aiohttp.TCPConnector(limit=max_outstanding)
+    timeout = aiohttp.ClientTimeout(total=60.0)
+    async with aiohttp.ClientSession(url, connector=connector, timeout=timeout) as client:
+        driver = Driver(client, chat)
+        pool = max(16, min(max_outstanding, int(rate)))
+        idle: list[dict[str, Any]] = []
+        for start in range(0, pool, 32):
+            batch = [driver.first_session() for _ in range(min(32, pool - start))]
+            idle.extend(await asyncio.gather(*batch))
+        outstanding: set[asyncio.Task[None]] = set()
+        not_sent = 0
+
+        async def one(session: dict[str, Any]) -> None:
+            try:
+                idle.append(await driver.turn(session, tally))
+            except (aiohttp.ClientError, TimeoutError):
+                tally.statuses[0] += 1
+                idle.append(session)
+
+        started = time.perf_counter()
+        deadline = started + seconds
+        probe = asyncio.create_task(driver.probe_health(tally, deadline))
+        k = 0
+        while (now := time.perf_counter()) < deadline:
+            due = started + k / rate
+            if due > now:
+                await asyncio.sleep(due - now)
+            k += 1
+            if len(outstanding) >= max_outstanding or not idle:
+                not_sent += 1
+                continue
+            task = asyncio.create_task(one(idle.pop()))
+            outstanding.add(task)
+            task.add_done_callback(outstanding.discard)
+        await asyncio.gather(*outstanding)
+        tally.elapsed = time.perf_counter() - started
+        await probe
+    summary = tally.summary()
+    summary["offered_per_s"] = k / seconds
+    summary["not_sent"] = not_sent
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,21 +235,30 @@ def main(argv: list[str] | None = None) -> int:
         url = server.url
     try:
         kind = "chat (model)" if args.chat else "structured"
-        result = asyncio.run(run_load(url, args.seconds, args.concurrency, args.chat))
+        cpu_before = server.cpu_seconds() if server is not None else 0.0
+        result = asyncio.run(closed_loop(url, args.seconds, args.concurrency, args.chat))
         print(
-            f"{kind}: {result['turns_per_s']:.1f} turns/s, p50 {result['p50_ms']:.1f} ms, "
-            f"p95 {result['p95_ms']:.1f} ms, statuses {result['statuses']}"
+            f"{kind}, {args.concurrency} clients: {result['turns_per_s']:.1f} turns/s, "
+            f"p50 {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms, "
+            f"statuses {result['statuses']}",
+            flush=True,
         )
+        if server is not None and result["ok"]:
+            # The server's own CPU per turn, which the load generator on these cores cannot
+            # inflate (it includes the sessions the clients create).
+            used = server.cpu_seconds() - cpu_before
+            print(f"server CPU: {used / result['ok'] * 1e3:.2f} ms per turn", flush=True)
         if args.overload:
-            capacity = float(result["turns_per_s"])  # type: ignore[arg-type]
-            over = asyncio.run(
-                run_load(url, args.seconds, args.concurrency * 8, args.chat, rate=2 * capacity)
-            )
+            rate = 2 * float(result["turns_per_s"])
+            over = asyncio.run(open_loop(url, args.seconds, rate, args.chat))
             print(
-                f"at 2x capacity ({2 * capacity:.0f}/s offered): "
-                f"{over['turns_per_s']:.1f} turns/s served, statuses {over['statuses']}, "
+                f"at 2x capacity ({over['offered_per_s']:.0f}/s offered open-loop): "
+                f"{over['turns_per_s']:.1f} turns/s served (p50 {over['p50_ms']:.1f} ms, "
+                f"p95 {over['p95_ms']:.1f} ms), statuses {over['statuses']}, "
+                f"not sent {over['not_sent']}, "
                 f"5xx without Retry-After {over['5xx_without_retry_after']}, "
-                f"/health {over['health_ok']}/{over['health_probes']} ok"
+                f"/health {over['health_ok']}/{over['health_probes']} ok "
+                f"(slowest {over['health_max_ms']:.0f} ms)"
             )
     finally:
         if server is not None:

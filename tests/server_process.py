@@ -75,6 +75,13 @@ class ServerProcess:
         self.kill()
         raise TimeoutError(f"server not ready within {timeout} s")
 
+    def cpu_seconds(self) -> float:
+        """User plus system CPU time the server process has used so far (Linux /proc)."""
+        if self.proc is None:
+            return 0.0
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def kill(self) -> None:
         """SIGKILL: no shutdown hooks, no flushing."""
         if self.proc is not None and self.proc.poll() is None:
