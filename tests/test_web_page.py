@@ -271,6 +271,22 @@ def test_server_text_renders_as_text(service: str, page: _Page) -> None:
     assert page.errors == []
 
 
+def test_a_refused_message_is_shown_and_kept(service: str, page: _Page) -> None:
+    """Text the service refuses (here: over the length limit, 422) is not lost."""
+    p = page.page
+    before = _start(p, service)
+    too_long = "put it on the top rack " * 100
+    p.get_by_test_id("chat-input").fill(too_long)
+    p.get_by_test_id("chat-input").press("Enter")
+    p.wait_for_selector("#status:not([hidden])")
+    assert "Could not do that" in (p.locator("#status").text_content() or "")
+    assert "2000" in (p.locator("#status").text_content() or "")
+    assert p.get_by_test_id("chat-input").input_value() == too_long.strip()
+    assert _session(p)["event_count"] == before["event_count"]
+    assert page.dialogs == []
+    assert [e for e in page.errors if "status of 422" not in e] == []
+
+
 def test_domains_listed(service: str, page: _Page) -> None:
     """The picker lists what GET /v1/domains lists."""
     with urllib.request.urlopen(f"{service}/v1/domains", timeout=10) as response:

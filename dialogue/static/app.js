@@ -570,7 +570,7 @@
     });
   }
 
-  function sendText(event) {
+  async function sendText(event) {
     event.preventDefault();
     const input = $("chat-input");
     const text = input.value.trim();
@@ -578,7 +578,11 @@
     if (!text || !session || state.busy) return;
     addMessage("person", text);
     input.value = "";
-    act("POST", `${API}/sessions/${encodeURIComponent(session.id)}/messages`, { text });
+    const reply = await act("POST", `${API}/sessions/${encodeURIComponent(session.id)}/messages`, {
+      text,
+    });
+    // A refused message (too long, model busy, offline) goes back in the box to send again.
+    if (reply === null && !input.value) input.value = text;
   }
 
   function answer(body, said) {
