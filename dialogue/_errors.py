@@ -11,3 +11,7 @@ class ModelError(DialogueError):
 
 class WeightsNotFoundError(ModelError):
     """The model weights are not installed; the message says how to install them."""
+
+
+class ModelUnavailableError(ModelError):
+    """The model cannot answer now (its process is restarting or did not answer): try again."""

@@ -66,9 +66,6 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from dialogue.service import create_app
     from dialogue.settings import Settings
 
     overrides: dict[str, Any] = {"host": args.host, "port": args.port}
@@ -79,12 +76,29 @@ def _serve(args: argparse.Namespace) -> int:
     if args.no_model:
         overrides["load_model"] = False
     settings = Settings(**overrides)
-    app = create_app(settings)
-    print(
-        f"Clarify on http://{settings.host}:{settings.port}/ (database {settings.database_url})",
-        flush=True,
-    )
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
+    started = None
+    if settings.load_model and settings.model_process:
+        # Started before the service's own imports, so that the model loads beside them.
+        from dialogue.model_process import ModelProcess
+
+        started = ModelProcess(threads=settings.model_threads)
+    try:
+        import functools
+
+        import uvicorn
+
+        from dialogue.service import create_app, load_language
+
+        app = create_app(settings, model_loader=functools.partial(load_language, started=started))
+        print(
+            f"Clarify on http://{settings.host}:{settings.port}/ "
+            f"(database {settings.database_url})",
+            flush=True,
+        )
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
+    finally:
+        if started is not None:
+            started.close()
     return 0
 
 

@@ -7,6 +7,7 @@ and `/ready` answers 503 until both the model and the database are ready.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import logging
@@ -29,9 +30,11 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import inference as inf
 from dialogue import schemas, turns, views
-from dialogue._errors import DialogueError
+from dialogue._errors import DialogueError, ModelUnavailableError
 from dialogue.language import Language
 from dialogue.manager import SessionManager
+from dialogue.model import LanguageModel
+from dialogue.model_process import ModelProcess
 from dialogue.security import KeyRing, RateLimiter, check_bind
 from dialogue.session import SessionError, SessionSettings
 from dialogue.settings import Settings, get_settings
@@ -41,12 +44,21 @@ log = logging.getLogger("clarify.service")
 STATIC = resources.files("dialogue") / "static"
 
 
-def _load_language(app: FastAPI, settings: Settings) -> None:
+def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None = None) -> None:
+    """Build the Language: the model in its own process (`started` if one was started early,
+    beside the service's imports), in this process, or none (templates and grounding)."""
     try:
         if settings.load_model:
-            from dialogue.model_transformers import load_model
+            model: LanguageModel
+            if started is not None or settings.model_process:
+                process = started or ModelProcess(threads=settings.model_threads)
+                app.state.model_process = process
+                process.wait_ready()
+                model = process
+            else:
+                from dialogue.model_transformers import load_model
 
-            model = load_model(threads=settings.model_threads)
+                model = load_model(threads=settings.model_threads)
             language = Language(
                 model,
                 phrase_with_model=settings.phrase_with_model,
@@ -55,6 +67,9 @@ def _load_language(app: FastAPI, settings: Settings) -> None:
             )
         else:
             language = Language(None)
+        # What start-up loaded lives as long as the process: moved out of the collector's way,
+        # so a full collection later does not walk hundreds of thousands of torch objects.
+        gc.freeze()
         app.state.manager.language = language
         log.info("language ready: %s", language.name)
     except Exception as exc:  # a failed load must show in /ready, not kill the server
@@ -66,7 +81,7 @@ def create_app(
     settings: Settings | None = None,
     *,
     language: Language | None = None,
-    model_loader: Callable[[FastAPI, Settings], None] = _load_language,
+    model_loader: Callable[[FastAPI, Settings], None] = load_language,
 ) -> FastAPI:
     """The ASGI app. `language` injects a ready Language (tests); otherwise it loads in the
     background according to `settings`."""
@@ -92,6 +107,7 @@ def create_app(
             turn_threads=config.turn_threads,
             text_queue=config.text_queue,
         )
+        app.state.model_process = None
         if language is not None:
             app.state.manager.language = language
         else:
@@ -99,6 +115,8 @@ def create_app(
                 target=model_loader, args=(app, config), daemon=True, name="model-loader"
             ).start()
         yield
+        if app.state.model_process is not None:
+            app.state.model_process.close()
         store.close()
 
     app = FastAPI(
@@ -141,6 +159,8 @@ async def _error_response(request: Request, exc: Exception) -> JSONResponse:
         status = 409
     elif isinstance(exc, StoreError):
         status, headers = 503, {"Retry-After": "1"}
+    elif isinstance(exc, ModelUnavailableError):
+        status, headers = 503, {"Retry-After": "5"}
     elif isinstance(exc, SessionError):
         status = exc.status
         if status == 503:

@@ -19,6 +19,8 @@ class Settings(BaseSettings):
     port: int = 8000
     domains_dir: Path | None = None
     load_model: bool = True
+    # The model in its own process (start-up beside the service's, GIL and crashes apart).
+    model_process: bool = True
     phrase_with_model: bool = True
     model_threads: int = Field(default=2, ge=1, le=64)
     model_concurrency: int = Field(default=1, ge=1, le=16)

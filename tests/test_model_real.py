@@ -242,3 +242,21 @@ def test_loading_from_the_conversion_cache_works(offline, default):
     assert again.score("", "The capital of France is", [" Paris"]) == pytest.approx(
         default.score("", "The capital of France is", [" Paris"]), abs=1e-6
     )
+
+
+def test_the_model_in_its_own_process_answers_as_in_this_one(default):
+    """The service runs the model in a child process: same weights, same numbers."""
+    from dialogue.model_process import ModelProcess
+
+    with ModelProcess(threads=THREADS) as process:
+        process.wait_ready(timeout_s=300)
+        assert process.name == default.name
+        for prefix, prompt, continuations in CASES:
+            assert process.score(prefix, prompt, continuations) == pytest.approx(
+                default.score(prefix, prompt, continuations), abs=1e-6
+            )
+        kwargs = {"max_new_tokens": 8, "time_budget_s": 30.0, "num_samples": 2, "seed": 5}
+        ours = default.generate(PREFIX, QUESTION, **kwargs)
+        theirs = process.generate(PREFIX, QUESTION, **kwargs)
+        assert [g.text for g in theirs] == [g.text for g in ours]
+        assert [g.log_prob for g in theirs] == pytest.approx([g.log_prob for g in ours], abs=1e-6)
