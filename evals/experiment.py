@@ -1026,22 +1026,12 @@ def candidate_set(
     """The questions the robot may ask right after the person handled `name`.
 
     'all': every candidate of `kinds` about `name` (`inference.candidate_questions`).
-    'after-feedback': the product's rule (`dialogue.session.Session.ranked_questions`): never
-    ask where `name` goes or whether it is right where the person just left it; feature and
-    hypothesis questions about `name`, and state questions about the other objects placed so
-    far, at their current places.
+    'after-feedback': the product's rule, `inference.follow_up_questions` (which the service's
+    sessions and the simulator use too).
     """
     if rule == "all":
         return inf.candidate_questions(domain, name, order, kinds)
-    own = [k for k in kinds if k in ("feature", "hypothesis")]
-    questions: list[Question] = (
-        list(inf.candidate_questions(domain, name, order, own)) if own else []
-    )
-    if "state" in kinds:
-        questions += [
-            inf.StateQuestion(other, loc) for other, loc in placements.items() if other != name
-        ]
-    return questions
+    return inf.follow_up_questions(domain, name, order, placements, kinds)
 
 
 def location_table(belief: Belief, objects: Sequence[DomainObject]) -> FloatArray:

@@ -85,16 +85,25 @@ def candidate_questions(
 
 
 def follow_up_questions(
-    domain: Domain, obj: str, scene: Sequence[str], placed: Mapping[str, str]
+    domain: Domain,
+    obj: str,
+    scene: Sequence[str],
+    placed: Mapping[str, str],
+    kinds: Sequence[str] = QUESTION_KINDS,
 ) -> list[Question]:
-    """The candidates right after the person accepted or moved `obj`.
+    """The candidates of `kinds` right after the person accepted or moved `obj`.
 
     Asking where `obj` goes, or whether it is right where the person just left it, would ask
-    what they just showed; the state questions are about the objects placed before instead
-    ("is the blue mug placed correctly?").
+    what they just showed, so no location question is among them and the state questions are
+    about the objects placed before instead ("is the blue mug placed correctly?").
     """
-    questions = candidate_questions(domain, obj, scene, kinds=("feature", "hypothesis"))
-    questions += [StateQuestion(other, loc) for other, loc in placed.items() if other != obj]
+    for kind in kinds:
+        if kind not in QUESTION_KINDS:
+            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+    own = [k for k in kinds if k in ("feature", "hypothesis")]
+    questions = candidate_questions(domain, obj, scene, kinds=own) if own else []
+    if "state" in kinds:
+        questions += [StateQuestion(other, loc) for other, loc in placed.items() if other != obj]
     return questions
 
 

@@ -143,3 +143,23 @@ def test_simulate_cli_reports_bad_input(tmp_path):
         text=True,
     )
     assert run.returncode == 2 and "no tree named 'nobody'" in run.stderr
+
+
+def test_follow_up_questions_never_ask_what_the_person_just_showed():
+    domain = inf.load_domain("dishwasher")
+    names = [o.name for o in domain.objects]
+    obj, placed = names[2], {names[0]: "Q1", names[1]: "Q3", names[2]: "Q2"}
+    questions = inf.follow_up_questions(domain, obj, names, placed)
+    kinds = {q.kind for q in questions}
+    assert kinds == {"feature", "hypothesis", "state"}
+    states = [(q.object, q.location) for q in questions if isinstance(q, inf.StateQuestion)]
+    assert states == [(names[0], "Q1"), (names[1], "Q3")]
+    assert all(q.object == obj for q in questions if q.kind in ("feature", "hypothesis"))
+    # Every candidate about the object other than where it goes, and nothing more.
+    about = inf.candidate_questions(domain, obj, names, kinds=("feature", "hypothesis"))
+    assert [q for q in questions if q.kind != "state"] == about
+    only_states = inf.follow_up_questions(domain, obj, names, placed, kinds=("state", "location"))
+    assert [(q.object, q.location) for q in only_states] == states
+    assert inf.follow_up_questions(domain, obj, names, {}, kinds=("state",)) == []
+    with pytest.raises(ValueError, match="unknown question kind 'colour'"):
+        inf.follow_up_questions(domain, obj, names, placed, kinds=("colour",))
