@@ -14,6 +14,7 @@ is the child's command line; the parent starts it, nobody else needs to.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import logging
 import os
@@ -248,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         _send(conn, ("failed", f"{type(exc).__name__}: {exc}"))
         return 1
     logger.info("model loaded in %.2f s", time.perf_counter() - started)
+    gc.freeze()  # the model's objects live as long as this process: out of the collector's way
     code = _serve(conn, model) if _send(conn, ("ready", model.name)) else 0
     conn.close()
     # Skip interpreter teardown (torch's is slow); nothing is left to flush.
