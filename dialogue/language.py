@@ -37,7 +37,6 @@ class Language:
         self.model = model
         # Bounds how many requests use the model at once; the rest wait in their worker thread.
         self._slots = threading.BoundedSemaphore(concurrency)
-        self.concurrency = concurrency
         # A robot should not wait long for the wording of a question: past this, the template.
         self.phrase_wait_s = phrase_wait_s
         self.phrase_with_model = phrase_with_model and model is not None

@@ -67,8 +67,9 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
             )
         else:
             language = Language(None)
-        # What start-up loaded lives as long as the process: moved out of the collector's way,
-        # so a full collection later does not walk hundreds of thousands of torch objects.
+        # What start-up loaded (the service's modules; with the model in this process, its
+        # hundreds of thousands of torch objects too) lives as long as the process: moved out of
+        # the collector's way, so a full collection later does not walk it again.
         gc.freeze()
         app.state.manager.language = language
         log.info("language ready: %s", language.name)

@@ -59,7 +59,7 @@ import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, overload
+from typing import Any, Literal, Protocol, TypeVar, overload
 
 import numpy as np
 
@@ -76,6 +76,8 @@ from inference.questions import QUESTION_KINDS, ScoredQuestion
 from inference.simulate import answer_value_to_json, question_to_json
 
 from .answer_writer import write_answer
+
+_Entry = TypeVar("_Entry")
 
 __all__ = [
     "AnswerForm",
@@ -571,21 +573,39 @@ def _parse_domains(v: _Validator, raw: Any, path: str) -> tuple[str, ...]:
     return out
 
 
-def _parse_people(
-    v: _Validator, raw: Any, path: str, known: Mapping[str, PersonSpec]
-) -> tuple[PersonSpec, ...]:
+def _parse_entries(
+    v: _Validator,
+    raw: Any,
+    path: str,
+    known: Mapping[str, _Entry],
+    noun: str,
+    section: str,
+    parse_entry: Callable[[dict[str, Any], str], _Entry],
+    name_of: Callable[[_Entry], str],
+) -> tuple[_Entry, ...]:
+    """A non-empty list of entries, each inline (`parse_entry`) or, where `known` is given, the
+    name of one defined in the top-level `section`; no two with the same name."""
     items = v.list(raw, path)
     if not items:
-        v.fail(path, "must hold at least one person", items)
-    out = []
+        v.fail(path, f"must hold at least one {noun}", items)
+    out: list[_Entry] = []
     for i, item in enumerate(items):
         where = f"{path}[{i}]"
         if isinstance(item, str) and known:
             if item not in known:
-                v.fail(where, f"names no person defined in 'people' ({sorted(known)})", item)
+                what = noun.split()[-1]
+                v.fail(where, f"names no {what} defined in '{section}' ({sorted(known)})", item)
             out.append(known[item])
             continue
-        entry = v.mapping(item, where)
+        out.append(parse_entry(v.mapping(item, where), where))
+    _no_duplicates(v, path, [name_of(e) for e in out])
+    return tuple(out)
+
+
+def _parse_people(
+    v: _Validator, raw: Any, path: str, known: Mapping[str, PersonSpec]
+) -> tuple[PersonSpec, ...]:
+    def person(entry: dict[str, Any], where: str) -> PersonSpec:
         v.only_keys(
             entry,
             {"name", "correction_beta", "skip_correction", "wrong_answer", "dont_know"},
@@ -593,66 +613,40 @@ def _parse_people(
         )
         beta_raw = entry.get("correction_beta")
         beta = None if beta_raw is None else v.number(beta_raw, f"{where}.correction_beta", 0.0)
-        out.append(
-            PersonSpec(
-                v.string(entry.get("name"), f"{where}.name"),
-                beta,
-                v.probability(entry.get("skip_correction", 0.0), f"{where}.skip_correction"),
-                v.probability(entry.get("wrong_answer", 0.0), f"{where}.wrong_answer"),
-                v.probability(entry.get("dont_know", 0.0), f"{where}.dont_know"),
-            )
+        return PersonSpec(
+            v.string(entry.get("name"), f"{where}.name"),
+            beta,
+            v.probability(entry.get("skip_correction", 0.0), f"{where}.skip_correction"),
+            v.probability(entry.get("wrong_answer", 0.0), f"{where}.wrong_answer"),
+            v.probability(entry.get("dont_know", 0.0), f"{where}.dont_know"),
         )
-    _no_duplicates(v, path, [p.name for p in out])
-    return tuple(out)
+
+    return _parse_entries(v, raw, path, known, "person", "people", person, lambda p: p.name)
 
 
 def _parse_policies(
     v: _Validator, raw: Any, path: str, known: Mapping[str, PolicySpec]
 ) -> tuple[PolicySpec, ...]:
-    items = v.list(raw, path)
-    if not items:
-        v.fail(path, "must hold at least one policy", items)
-    out = []
-    for i, item in enumerate(items):
-        where = f"{path}[{i}]"
-        if isinstance(item, str) and known:
-            if item not in known:
-                v.fail(where, f"names no policy defined in 'policies' ({sorted(known)})", item)
-            out.append(known[item])
-            continue
-        entry = v.mapping(item, where)
+    def policy(entry: dict[str, Any], where: str) -> PolicySpec:
         v.only_keys(entry, {"name", "threshold", "cost"}, where)
         kind = v.choice(entry.get("name"), inf.POLICY_NAMES, f"{where}.name")
         if "threshold" in entry and kind != "entropy":
             v.fail(f"{where}.threshold", "only the 'entropy' policy takes a threshold", kind)
         if "cost" in entry and kind != "eig":
             v.fail(f"{where}.cost", "only the 'eig' policy takes a cost", kind)
-        out.append(
-            PolicySpec(
-                kind,
-                v.probability(entry.get("threshold", 0.55), f"{where}.threshold"),
-                v.number(entry.get("cost", 0.1), f"{where}.cost", 0.0),
-            )
+        return PolicySpec(
+            kind,
+            v.probability(entry.get("threshold", 0.55), f"{where}.threshold"),
+            v.number(entry.get("cost", 0.1), f"{where}.cost", 0.0),
         )
-    _no_duplicates(v, path, [p.label for p in out])
-    return tuple(out)
+
+    return _parse_entries(v, raw, path, known, "policy", "policies", policy, lambda p: p.label)
 
 
 def _parse_forms(
     v: _Validator, raw: Any, path: str, known: Mapping[str, AnswerForm]
 ) -> tuple[AnswerForm, ...]:
-    items = v.list(raw, path)
-    if not items:
-        v.fail(path, "must hold at least one answer form", items)
-    out = []
-    for i, item in enumerate(items):
-        where = f"{path}[{i}]"
-        if isinstance(item, str) and known:
-            if item not in known:
-                v.fail(where, f"names no form defined in 'answer_forms' ({sorted(known)})", item)
-            out.append(known[item])
-            continue
-        entry = v.mapping(item, where)
+    def form(entry: dict[str, Any], where: str) -> AnswerForm:
         v.only_keys(entry, {"name", "parser", "evidence", "typo_rate", "threads"}, where)
         fname = v.string(entry.get("name"), f"{where}.name")
         parser_raw = entry.get("parser")
@@ -660,8 +654,7 @@ def _parse_forms(
             extra = [k for k in ("evidence", "typo_rate", "threads") if k in entry]
             if extra:
                 v.fail(f"{where}.{extra[0]}", "needs a 'parser' (free-text answers)", extra[0])
-            out.append(AnswerForm(fname))
-            continue
+            return AnswerForm(fname)
         parser: ParserName = (
             "lm"
             if v.choice(parser_raw, ("grounded", "lm"), f"{where}.parser") == "lm"
@@ -673,17 +666,17 @@ def _parse_forms(
             == "top"
             else "soft"
         )
-        out.append(
-            AnswerForm(
-                fname,
-                parser,
-                evidence,
-                v.probability(entry.get("typo_rate", 0.12), f"{where}.typo_rate"),
-                v.integer(entry.get("threads", 1), f"{where}.threads", minimum=1),
-            )
+        return AnswerForm(
+            fname,
+            parser,
+            evidence,
+            v.probability(entry.get("typo_rate", 0.12), f"{where}.typo_rate"),
+            v.integer(entry.get("threads", 1), f"{where}.threads", minimum=1),
         )
-    _no_duplicates(v, path, [f.name for f in out])
-    return tuple(out)
+
+    return _parse_entries(
+        v, raw, path, known, "answer form", "answer_forms", form, lambda f: f.name
+    )
 
 
 def _no_duplicates(v: _Validator, path: str, names: Sequence[str]) -> None:

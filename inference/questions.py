@@ -35,6 +35,12 @@ class ScoredQuestion:
     gain: float
 
 
+def _check_kinds(kinds: Sequence[str]) -> None:
+    for kind in kinds:
+        if kind not in QUESTION_KINDS:
+            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+
+
 def candidate_questions(
     domain: Domain,
     obj: str,
@@ -47,9 +53,7 @@ def candidate_questions(
     location group, about the scene objects they cover. Statements that cover the same objects
     and locations are the same question to the belief; only the simplest wording is kept.
     """
-    for kind in kinds:
-        if kind not in QUESTION_KINDS:
-            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+    _check_kinds(kinds)
     target = resolve_object(domain, obj)
     names = list(scene) if scene is not None else [o.name for o in domain.objects]
     scene_objects = [resolve_object(domain, n) for n in names]
@@ -97,9 +101,7 @@ def follow_up_questions(
     what they just showed, so no location question is among them and the state questions are
     about the objects placed before instead ("is the blue mug placed correctly?").
     """
-    for kind in kinds:
-        if kind not in QUESTION_KINDS:
-            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+    _check_kinds(kinds)
     own = [k for k in kinds if k in ("feature", "hypothesis")]
     questions = candidate_questions(domain, obj, scene, kinds=own) if own else []
     if "state" in kinds:

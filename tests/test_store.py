@@ -7,7 +7,6 @@ import itertools
 import os
 import pwd
 import shutil
-import socket
 import sqlite3
 import subprocess
 import tempfile
@@ -20,15 +19,11 @@ import pytest
 from dialogue.session import Event
 from dialogue.store import EventStore, SequenceConflict, StoreError
 
+from .server_process import free_port
+
 
 def _event(seq: int, kind: str = "said") -> Event:
     return Event(seq, kind, {"n": seq}, {"kind": "explicit", "bars": []})
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +46,7 @@ def postgres() -> Iterator[str]:
         run_as = ["runuser", "-u", "postgres", "--"]
         shutil.chown(root, "postgres")
         shutil.chown(sock, "postgres")
-    port = _free_port()
+    port = free_port()
 
     def run(*args: str) -> None:
         subprocess.run([*run_as, *args], check=True, capture_output=True, timeout=120)
