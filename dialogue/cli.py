@@ -66,7 +66,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from dialogue.settings import Settings
+    from dialogue.service.settings import Settings
 
     overrides: dict[str, Any] = {"host": args.host, "port": args.port}
     if args.database:
@@ -79,7 +79,7 @@ def _serve(args: argparse.Namespace) -> int:
     started = None
     if settings.load_model and settings.model_process:
         # Started before the service's own imports, so that the model loads beside them.
-        from dialogue.model_process import ModelProcess
+        from dialogue.model.process import ModelProcess
 
         started = ModelProcess(threads=settings.model_threads)
     try:
@@ -87,7 +87,7 @@ def _serve(args: argparse.Namespace) -> int:
 
         import uvicorn
 
-        from dialogue.service import create_app, load_language
+        from dialogue.service.app import create_app, load_language
 
         app = create_app(settings, model_loader=functools.partial(load_language, started=started))
         print(
@@ -107,16 +107,16 @@ def _chat(args: argparse.Namespace) -> int:
     import uuid
 
     import inference as inf
-    from dialogue import turns
-    from dialogue.language import Language
-    from dialogue.session import Session, SessionError, SessionSettings, creation_event
-    from dialogue.store import EventStore
+    from dialogue.sessions import turns
+    from dialogue.sessions.language import Language
+    from dialogue.sessions.session import Session, SessionError, SessionSettings, creation_event
+    from dialogue.store.sql import EventStore
 
     domain = inf.load_domain(args.domain)
     if args.no_model:
         language = Language(None)
     else:
-        from dialogue.model_transformers import load_model
+        from dialogue.model.transformers_backend import load_model
 
         print("loading the language model...", flush=True)
         language = Language(load_model())
@@ -143,7 +143,7 @@ def _chat(args: argparse.Namespace) -> int:
         if text in ("quit", "exit"):
             return 0
         if text == "belief":
-            from dialogue.session import belief_summary
+            from dialogue.sessions.session import belief_summary
 
             for name, p in belief_summary(session.belief)["bars"]:
                 print(f"  {p:6.3f}  {name}")
@@ -160,7 +160,7 @@ def _chat(args: argparse.Namespace) -> int:
 
 
 def _hash_key(args: argparse.Namespace) -> int:
-    from dialogue.security import hash_key
+    from dialogue.service.security import hash_key
 
     print(hash_key(args.key))
     return 0

@@ -18,8 +18,8 @@ from typing import Any, TypeVar
 import httpx
 from pydantic import BaseModel, TypeAdapter
 
-from dialogue import schemas
 from dialogue._errors import DialogueError
+from dialogue.service import schemas
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -66,7 +66,7 @@ def mean_log_likelihood(rows: Sequence[FitRow], w: Sequence[float]) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dialogue.model_transformers import load_model
+    from dialogue.model.transformers_backend import load_model
     from dialogue.parsing import LMParser, candidates, ground, lm_log_probs
     from evals.parse_eval import load_cases  # the CLI reads eval-schema files
 

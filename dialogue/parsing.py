@@ -38,8 +38,8 @@ from pydantic import BaseModel, ConfigDict, model_validator
 
 from dialogue import lexicon as lx
 from dialogue._errors import DialogueError
-from dialogue.model import LanguageModel, chatml
-from dialogue.prompts import render
+from dialogue.model.prompts import render
+from dialogue.model.seam import LanguageModel, chatml
 from inference.domain import Domain, DomainObject
 from inference.evidence import (
     YES_NO_VALUES,

@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from dialogue._errors import DialogueError
-from dialogue.model import Generation, LanguageModel, StopReason, chatml
-from dialogue.prompts import render
+from dialogue.model.prompts import render
+from dialogue.model.seam import Generation, LanguageModel, StopReason, chatml
 from inference.domain import Domain
 from inference.evidence import (
     FeatureQuestion,

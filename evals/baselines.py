@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from dialogue.model import LanguageModel, chatml
+from dialogue.model.seam import LanguageModel, chatml
 from dialogue.parsing import (
     END_OF_TURN,
     AskConfirm,

@@ -18,9 +18,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from dialogue import weights
-from dialogue.model import chatml
-from dialogue.model_transformers import TransformersModel, load_model
+from dialogue.model import weights
+from dialogue.model.seam import chatml
+from dialogue.model.transformers_backend import TransformersModel, load_model
 
 OPTIONS: dict[str, dict[str, Any]] = {
     "float32": {"dtype": "float32"},

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from dialogue.model import LanguageModel
+from dialogue.model.seam import LanguageModel
 from dialogue.phrasing import PhrasedQuestion, phrase_question
 from inference.domain import Domain, load_domain
 from inference.evidence import Question
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="write the JSON report here")
     args = parser.parse_args(argv)
 
-    from dialogue.model_transformers import load_model
+    from dialogue.model.transformers_backend import load_model
 
     model = load_model(dtype=args.dtype, quantize=args.quantize, threads=args.threads)
     domains = [load_domain(name) for name in args.domains]

@@ -26,14 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 STAGES = """
 import json, time
 t0 = time.perf_counter()
-import dialogue.service
+import dialogue.service.app
 t1 = time.perf_counter()
 import torch
 t2 = time.perf_counter()
 import transformers.models.llama.modeling_llama
 from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
 t3 = time.perf_counter()
-from dialogue.model_transformers import load_model
+from dialogue.model.transformers_backend import load_model
 load_model()
 t4 = time.perf_counter()
 print(json.dumps({"service imports": t1 - t0, "import torch": t2 - t1,

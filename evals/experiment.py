@@ -65,6 +65,7 @@ import numpy as np
 
 import inference as inf
 from inference.belief import Belief, FloatArray
+from inference.codec import answer_value_to_json, question_to_json
 from inference.compiled import CompiledTrees, IntArray
 from inference.domain import Domain, DomainObject, ExplicitSpace, Leaf, Node, Split, Tree
 from inference.evidence import Answer, AnswerValue, Question, UserModel
@@ -73,7 +74,6 @@ from inference.family import FamilyBelief, FamilyStructure
 from inference.latent import LocationOf
 from inference.policy import Moment, Policy
 from inference.questions import QUESTION_KINDS, ScoredQuestion
-from inference.simulate import answer_value_to_json, question_to_json
 
 from .answer_writer import write_answer
 
@@ -981,7 +981,7 @@ def make_text_reader(form: AnswerForm) -> _Reader:
 
     parser: AnswerParser
     if form.parser == "lm":
-        from dialogue.model_transformers import load_model
+        from dialogue.model.transformers_backend import load_model
 
         parser = LMParser(load_model(threads=form.threads))
     else:

@@ -207,7 +207,7 @@ def make_parser(name: str, threads: int = 2) -> AnswerParser:
         from evals.baselines import SubstringParser
 
         return SubstringParser()
-    from dialogue.model_transformers import load_model
+    from dialogue.model.transformers_backend import load_model
 
     model = load_model(threads=threads, dtype="float32")
     if name == "zero-shot":

@@ -12,9 +12,9 @@ import argparse
 import uuid
 
 import inference as inf
-from dialogue import turns
-from dialogue.language import Language
-from dialogue.session import Session, SessionSettings, creation_event
+from dialogue.sessions import turns
+from dialogue.sessions.language import Language
+from dialogue.sessions.session import Session, SessionSettings, creation_event
 
 FEATURE_WORDS = {
     "color": "the colour",
@@ -55,7 +55,7 @@ def main() -> None:
     parser.add_argument("--domain", default="dishwasher")
     parser.add_argument("--true", default="by material and type")
     args = parser.parse_args()
-    from dialogue.model_transformers import load_model
+    from dialogue.model.transformers_backend import load_model
 
     domain = inf.load_domain(args.domain)
     tree = next(t for t in domain.hypotheses.trees if t.name == args.true)  # type: ignore[union-attr]

@@ -11,6 +11,7 @@ True
 True
 """
 
+from . import codec as codec
 from ._errors import DomainError, EvidenceError, InferenceError, QuestionError
 from .belief import Belief
 from .domain import (

@@ -9,17 +9,13 @@ from typing import Any
 import numpy as np
 
 from .belief import Belief
+from .codec import answer_to_json, question_to_json
 from .domain import Domain, ExplicitSpace
 from .engine import initial_belief
 from .evidence import (
     Answer,
-    AnswerValue,
     Correction,
-    FeatureQuestion,
-    HypothesisQuestion,
-    LocationQuestion,
     Question,
-    StateQuestion,
     UserModel,
 )
 from .explicit import ExplicitBelief
@@ -127,54 +123,6 @@ def run_episode(
     return Trace(domain.name, true_name, policy.name, tuple(steps), posterior_items(belief), belief)
 
 
-def question_to_json(q: Question) -> dict[str, Any]:
-    if isinstance(q, FeatureQuestion):
-        return {"kind": "feature", "object": q.object, "features": list(q.features)}
-    if isinstance(q, HypothesisQuestion):
-        return {
-            "kind": "hypothesis",
-            "object": q.object,
-            "condition": dict(q.condition),
-            "locations": list(q.locations),
-            "target": q.target,
-            "covers": list(q.covers),
-        }
-    if isinstance(q, StateQuestion):
-        return {"kind": "state", "object": q.object, "location": q.location}
-    return {"kind": "location", "object": q.object}
-
-
-def question_from_json(data: dict[str, Any]) -> Question:
-    kind = data.get("kind")
-    obj = str(data["object"])
-    if kind == "feature":
-        return FeatureQuestion(obj, tuple(data["features"]))
-    if kind == "hypothesis":
-        return HypothesisQuestion(
-            obj,
-            tuple((str(f), str(v)) for f, v in dict(data["condition"]).items()),
-            tuple(data["locations"]),
-            str(data["target"]),
-            tuple(data["covers"]),
-        )
-    if kind == "state":
-        return StateQuestion(obj, str(data["location"]))
-    if kind == "location":
-        return LocationQuestion(obj)
-    raise ValueError(f"unknown question kind {kind!r}")
-
-
-def answer_value_to_json(value: object) -> Any:
-    return sorted(value) if isinstance(value, frozenset) else value
-
-
-def answer_to_json(a: Answer) -> dict[str, Any]:
-    out: dict[str, Any] = {"value": answer_value_to_json(a.value)}
-    if a.soft:
-        out["soft"] = [[answer_value_to_json(v), p] for v, p in a.soft]
-    return out
-
-
 def true_tree(domain: Domain, name: str) -> SimulatedPerson:
     """A truthful person holding the domain's tree called `name`."""
     if not isinstance(domain.hypotheses, ExplicitSpace):
@@ -184,16 +132,3 @@ def true_tree(domain: Domain, name: str) -> SimulatedPerson:
             return SimulatedPerson(tree)
     known = [t.name for t in domain.hypotheses.trees]
     raise ValueError(f"no tree named {name!r}; trees are {known}")
-
-
-def answer_value_from_json(question: Question, value: Any) -> AnswerValue | None:
-    if value is None:
-        return None
-    if isinstance(question, FeatureQuestion):
-        return frozenset(str(v) for v in value)
-    return str(value)
-
-
-def answer_from_json(question: Question, data: dict[str, Any]) -> Answer:
-    soft = tuple((answer_value_from_json(question, v), float(p)) for v, p in data.get("soft", []))
-    return Answer(question, answer_value_from_json(question, data.get("value")), soft)

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.paths import ROOT
+
 HEAVY = ("torch", "transformers", "pydantic", "fastapi", "sqlalchemy", "jinja2", "dialogue")
 
 
@@ -44,7 +45,7 @@ def test_inference_imports_only_numpy_and_stdlib(path):
 
 @pytest.mark.parametrize("path", sorted((ROOT / "dialogue").rglob("*.py")), ids=lambda p: p.name)
 def test_only_the_service_imports_fastapi(path):
-    if path.stem == "service":
+    if "service" in path.relative_to(ROOT / "dialogue").parts[:1]:
         return
     assert "fastapi" not in imported_modules(path) and "starlette" not in imported_modules(path)
 

@@ -1,0 +1,260 @@
+"""The language model in a child process, behind the same `LanguageModel` seam.
+
+Why a process: the model's imports (torch, transformers) and loading run beside the service's
+own start-up instead of after it; the model's Python-side work no longer takes the server's GIL
+from structured turns; and a crash of the model cannot take the server down (the next call
+restarts it). Calls are framed pickles over a socket pair; the child exits when its socket
+closes, so a server killed with `kill -9` leaves no model process behind.
+
+    python -m dialogue.model.process --fd N [--threads 2] [--dtype bfloat16] [--factory mod:fn]
+
+is the child's command line; the parent starts it, nobody else needs to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import importlib
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+from dialogue._errors import ModelError, ModelUnavailableError
+from dialogue.model.seam import Generation, LanguageModel
+
+logger = logging.getLogger(__name__)
+
+CALLS = frozenset({"score", "generate"})
+
+
+class ModelProcess:
+    """A `LanguageModel` whose calls run in a child process, one at a time.
+
+    Construction starts the child and returns at once; the first call (or `wait_ready`) waits
+    until it has loaded. `factory` ("module:function", called with no arguments in the child)
+    replaces the real model, for tests.
+    """
+
+    def __init__(
+        self,
+        *,
+        threads: int = 2,
+        dtype: str = "bfloat16",
+        factory: str | None = None,
+        ready_timeout_s: float = 300.0,
+        call_timeout_s: float = 120.0,
+    ) -> None:
+        if threads < 1:
+            raise ModelError(f"threads must be at least 1, got {threads}")
+        if dtype not in ("bfloat16", "float32"):
+            raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+        if not ready_timeout_s > 0 or not call_timeout_s > 0:
+            raise ModelError(
+                f"timeouts must be positive, got {ready_timeout_s} and {call_timeout_s}"
+            )
+        self.name = "language model (starting)"
+        self._args = ["--threads", str(threads), "--dtype", dtype]
+        if factory is not None:
+            self._args += ["--factory", factory]
+        self._ready_timeout_s = ready_timeout_s
+        self._call_timeout_s = call_timeout_s
+        self._lock = threading.Lock()
+        self.restarts = 0
+        self._spawn()
+
+    # ---------------------------------------------------------------- LanguageModel
+
+    def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
+        result: list[float] = self._call("score", prefix, prompt, list(continuations))
+        return result
+
+    def generate(
+        self,
+        prefix: str,
+        prompt: str,
+        *,
+        max_new_tokens: int,
+        time_budget_s: float,
+        num_samples: int = 1,
+        temperature: float = 0.7,
+        seed: int = 0,
+        stop: Sequence[str] = ("\n",),
+    ) -> list[Generation]:
+        result: list[Generation] = self._call(
+            "generate",
+            prefix,
+            prompt,
+            max_new_tokens=max_new_tokens,
+            time_budget_s=time_budget_s,
+            num_samples=num_samples,
+            temperature=temperature,
+            seed=seed,
+            stop=tuple(stop),
+        )
+        return result
+
+    # ---------------------------------------------------------------- life cycle
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    def wait_ready(self, timeout_s: float | None = None) -> None:
+        """Block until the child has loaded the model; ModelError says why it could not."""
+        with self._lock:
+            self._await_ready(self._ready_timeout_s if timeout_s is None else timeout_s)
+
+    def close(self) -> None:
+        """Stop the child: it exits when its socket closes; killed if it has not in 5 s."""
+        with self._lock:
+            self._stop()
+
+    def __enter__(self) -> ModelProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- internals
+
+    def _spawn(self) -> None:
+        ours, theirs = socket.socketpair()
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "dialogue.model.process", "--fd", str(theirs.fileno())]
+                + self._args,
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+            )
+        finally:
+            theirs.close()
+        self._conn = Connection(ours.detach())
+        self._ready = False
+
+    def _stop(self) -> None:
+        self._conn.close()
+        try:
+            self._proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait(timeout=5)
+
+    def _restart(self) -> None:
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._stop()
+        self.restarts += 1
+        logger.warning("restarting the model process (restart %d)", self.restarts)
+        self._spawn()
+
+    def _await_ready(self, timeout_s: float) -> None:
+        if self._ready:
+            return
+        try:
+            if not self._conn.poll(timeout_s):
+                raise ModelUnavailableError(f"the model process was not ready within {timeout_s} s")
+            kind, payload = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            code = self._proc.wait(timeout=5)
+            raise ModelError(f"the model process exited with {code} while loading") from exc
+        if kind != "ready":
+            raise ModelError(f"the model process could not load the model: {payload}")
+        self.name = str(payload)
+        self._ready = True
+
+    def _call(self, method: str, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            if self._proc.poll() is not None:
+                self._restart()
+            self._await_ready(self._ready_timeout_s)
+            try:
+                self._conn.send((method, args, kwargs))
+                if not self._conn.poll(self._call_timeout_s):
+                    self._restart()
+                    raise ModelUnavailableError(
+                        f"the model did not answer within {self._call_timeout_s} s; restarting it"
+                    )
+                kind, payload = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                self._restart()
+                raise ModelUnavailableError("the model process exited; restarting it") from exc
+        if kind == "ok":
+            return payload
+        raise ModelError(str(payload))
+
+
+# -------------------------------------------------------------------- the child
+
+
+def _build(factory: str | None, threads: int, dtype: str) -> LanguageModel:
+    if factory is None:
+        from dialogue.model.transformers_backend import load_model
+
+        return load_model(threads=threads, dtype=dtype)  # type: ignore[arg-type]
+    module_name, _, attr = factory.partition(":")
+    built: LanguageModel = getattr(importlib.import_module(module_name), attr)()
+    return built
+
+
+def _serve(conn: Connection, model: LanguageModel) -> int:
+    while True:
+        try:
+            method, args, kwargs = conn.recv()
+        except (EOFError, OSError):
+            return 0  # the server closed the socket or went away
+        if method not in CALLS:
+            reply: tuple[str, Any] = ("error", f"unknown call {method!r}")
+        else:
+            try:
+                reply = ("ok", getattr(model, method)(*args, **kwargs))
+            except Exception as exc:  # every failure goes back to the caller; the child goes on
+                reply = ("error", f"{type(exc).__name__}: {exc}")
+        if not _send(conn, reply):
+            return 0
+
+
+def _send(conn: Connection, message: tuple[str, Any]) -> bool:
+    """False when the server has gone away (nobody is left to answer)."""
+    try:
+        conn.send(message)
+    except OSError:
+        return False
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dialogue.model.process")
+    parser.add_argument("--fd", type=int, required=True)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--dtype", default="bfloat16")
+    parser.add_argument("--factory", default=None)
+    args = parser.parse_args(argv)
+    # Ctrl-C in a terminal reaches the whole process group: the server shuts down and closes
+    # the socket, which ends this process; it must not die first with a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    conn = Connection(args.fd)
+    started = time.perf_counter()
+    try:
+        model = _build(args.factory, args.threads, args.dtype)
+    except Exception as exc:
+        _send(conn, ("failed", f"{type(exc).__name__}: {exc}"))
+        return 1
+    logger.info("model loaded in %.2f s", time.perf_counter() - started)
+    gc.freeze()  # the model's objects live as long as this process: out of the collector's way
+    code = _serve(conn, model) if _send(conn, ("ready", model.name)) else 0
+    conn.close()
+    # Skip interpreter teardown (torch's is slow); nothing is left to flush.
+    os._exit(code)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

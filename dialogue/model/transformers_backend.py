@@ -1,0 +1,411 @@
+"""`LanguageModel` over SmolLM2-135M-Instruct with transformers, on CPU.
+
+Tokenisation (why boundaries stay stable): the prefix is tokenised alone, and each
+prompt + continuation is tokenised as one string. A continuation's tokens are those after the
+longest common prefix of tokenize(prompt) and tokenize(prompt + continuation); when the text at
+the seam merges into one token, that token is scored as part of the continuation. The prefix
+ends at a chat marker or newline in practice, so splitting it off changes no token.
+
+The prefix's last token is not cached: it is fed again at the head of every request, so the
+first continuation token always has a predecessor position whose hidden state we compute. In
+`score` the same trick applies to the prompt: the prompt minus its last token extends the
+prefix cache once, and each batch row starts with the prompt's last token.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import logging
+import shutil
+import tempfile
+import threading
+import time
+import warnings
+from collections import OrderedDict
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+from dialogue._errors import ModelError
+from dialogue.model.seam import Generation, StopReason, cut_at_stop, validate_generate_args
+from dialogue.model.weights import ensure_converted
+
+if TYPE_CHECKING:
+    import os
+
+    import torch
+
+logger = logging.getLogger(__name__)
+
+Dtype = Literal["bfloat16", "float32"]
+PREFIX_CACHE_SIZE = 8
+
+
+@dataclass(frozen=True, slots=True)
+class _PrefixState:
+    """Keys and values of the prefix minus its last token; the tensors are never written to."""
+
+    layers: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    cached_len: int
+    last_token: tuple[int, ...]  # () for an empty prefix, else the prefix's last token id
+
+
+class TransformersModel:
+    """SmolLM2 behind the `LanguageModel` protocol; one call at a time (a lock guards the model)."""
+
+    def __init__(self, model: Any, tokenizer: Any, *, name: str) -> None:
+        self.name = name
+        self._model = model
+        self._tokenizer = tokenizer
+        self._lock = threading.Lock()
+        self._prefixes: OrderedDict[str, _PrefixState] = OrderedDict()
+        self._pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
+        # Any special token (<|im_end|>, <|endoftext|>, <|im_start|>...) ends a generated turn.
+        self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
+
+    @property
+    def hf_model(self) -> Any:
+        """The underlying transformers model (for tests and benchmarks)."""
+        return self._model
+
+    @property
+    def tokenizer(self) -> Any:
+        """The underlying tokenizer (for tests and benchmarks)."""
+        return self._tokenizer
+
+    def encode(self, text: str) -> list[int]:
+        """Token ids of `text`, with no special tokens added (ChatML markers are parsed)."""
+        return list(self._tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
+        """Two passes: the prompt once (batch 1) on the cached prefix, then every continuation in
+        one right-padded batch on top of that, with the head only at the scored positions."""
+        import torch
+
+        if not continuations:
+            return []
+        with self._lock, torch.inference_mode():
+            state = self._prefix_state(prefix)
+            prompt_ids = self.encode(prompt)
+            encoded = [self.encode(prompt + c) for c in continuations]
+            seams = [_common_prefix_len(prompt_ids, ids) for ids in encoded]
+            # The prompt tokens every row shares; its last token heads each row (see module doc).
+            shared = [*state.last_token, *prompt_ids[: min(seams)]]
+            if not shared:
+                raise ModelError("prefix and prompt are both empty: nothing to condition on")
+            rows = [[shared[-1], *ids[min(seams) :]] for ids in encoded]
+            starts = [1 + seam - min(seams) for seam in seams]
+            cache, _ = self._run_on_prefix(state, shared[:-1])
+            if cache is not None:
+                cache.batch_repeat_interleave(len(rows))
+            cached_len = state.cached_len + len(shared) - 1
+            return self._score_rows(cache, cached_len, rows, starts)
+
+    def _score_rows(
+        self, cache: Any, cached_len: int, rows: list[list[int]], starts: list[int]
+    ) -> list[float]:
+        import torch
+
+        width = max(len(row) for row in rows)
+        input_ids = torch.full((len(rows), width), self._pad_id, dtype=torch.long)
+        mask = torch.zeros((len(rows), cached_len + width), dtype=torch.long)
+        mask[:, :cached_len] = 1
+        batch_idx: list[int] = []
+        pos_idx: list[int] = []
+        targets: list[int] = []
+        for b, (row, start) in enumerate(zip(rows, starts, strict=True)):
+            input_ids[b, : len(row)] = torch.tensor(row)
+            mask[b, cached_len : cached_len + len(row)] = 1
+            batch_idx += [b] * (len(row) - start)
+            pos_idx += range(start - 1, len(row) - 1)
+            targets += row[start:]
+        if not targets:
+            return [0.0] * len(rows)
+        out = self._model.model(input_ids=input_ids, attention_mask=mask, cache=cache)
+        # The 49k-way head only where a continuation token is predicted, never over the prompt.
+        hidden = out.last_hidden_state[torch.tensor(batch_idx), torch.tensor(pos_idx)]
+        log_probs = torch.log_softmax(self._model.lm_head(hidden).float(), dim=-1)
+        picked = log_probs.gather(1, torch.tensor(targets).unsqueeze(1)).squeeze(1)
+        totals = torch.zeros(len(rows), dtype=torch.float64)
+        totals.index_add_(0, torch.tensor(batch_idx), picked.double())
+        return [float(t) for t in totals]
+
+    def _run_on_prefix(self, state: _PrefixState, ids: list[int]) -> tuple[Any, Any]:
+        """Run `ids` (batch 1) on a new copy of the prefix cache: (cache, last hidden state).
+
+        The cache is None when both are empty; the hidden state is None when `ids` is.
+        """
+        import torch
+        from transformers import DynamicCache
+
+        cache = self._fresh_cache(state)
+        if not ids:
+            return cache, None
+        if cache is None:
+            cache = DynamicCache()
+        out = self._model.model(input_ids=torch.tensor([ids]), cache=cache)
+        return cache, out.last_hidden_state[:, -1]
+
+    def generate(
+        self,
+        prefix: str,
+        prompt: str,
+        *,
+        max_new_tokens: int,
+        time_budget_s: float,
+        num_samples: int = 1,
+        temperature: float = 0.7,
+        seed: int = 0,
+        stop: Sequence[str] = ("\n",),
+    ) -> list[Generation]:
+        """Sample in one batch; the time budget runs from the call (lock wait included).
+
+        The prompt forward always runs, so every sample has at least one token; after that a
+        decode step starts only if the last step's duration still fits in the budget.
+        """
+        import torch
+
+        validate_generate_args(
+            max_new_tokens=max_new_tokens,
+            time_budget_s=time_budget_s,
+            num_samples=num_samples,
+            temperature=temperature,
+        )
+        deadline = time.perf_counter() + time_budget_s
+        with self._lock, torch.inference_mode():
+            state = self._prefix_state(prefix)
+            ids = [*state.last_token, *self.encode(prompt)]
+            if not ids:
+                raise ModelError("prefix and prompt are both empty: nothing to condition on")
+            cache, last_hidden = self._run_on_prefix(state, ids)
+            logits = self._model.lm_head(last_hidden).expand(num_samples, -1)
+            cache.batch_repeat_interleave(num_samples)
+            generator = torch.Generator().manual_seed(seed)
+            decoder = _Decoder(self, num_samples, max_new_tokens, tuple(stop))
+            step_s = 0.0
+            while True:
+                log_probs = torch.log_softmax(logits.float(), dim=-1)
+                if temperature == 0:
+                    chosen = log_probs.argmax(dim=-1)
+                else:
+                    probs = torch.softmax(logits.float() / temperature, dim=-1)
+                    chosen = torch.multinomial(probs, 1, generator=generator).squeeze(1)
+                picked = log_probs.gather(1, chosen.unsqueeze(1)).squeeze(1)
+                keep = decoder.advance(chosen.tolist(), picked.tolist())
+                if not keep:
+                    break
+                if time.perf_counter() + step_s > deadline:
+                    decoder.finish_all("time")
+                    break
+                started = time.perf_counter()
+                if len(keep) < len(chosen):
+                    cache.batch_select_indices(torch.tensor(keep))
+                out = self._model.model(input_ids=chosen[keep].unsqueeze(1), cache=cache)
+                logits = self._model.lm_head(out.last_hidden_state[:, -1])
+                step_s = time.perf_counter() - started
+            return decoder.results()
+
+    @property
+    def end_ids(self) -> frozenset[int]:
+        """Token ids that end a generated turn."""
+        return self._end_ids
+
+    def decode(self, ids: Sequence[int]) -> str:
+        """Text of token ids, special tokens dropped."""
+        return str(self._tokenizer.decode(list(ids), skip_special_tokens=True))
+
+    def _prefix_state(self, prefix: str) -> _PrefixState:
+        """The prefix's cached state, computed on first use; a small LRU keyed by its text."""
+        import torch
+
+        state = self._prefixes.get(prefix)
+        if state is not None:
+            self._prefixes.move_to_end(prefix)
+            return state
+        ids = self.encode(prefix)
+        layers: tuple[tuple[torch.Tensor, torch.Tensor], ...] = ()
+        if len(ids) > 1:
+            from transformers import DynamicCache
+
+            cache: Any = DynamicCache()  # transformers' layer union types are too wide to use
+            self._model.model(input_ids=torch.tensor([ids[:-1]]), cache=cache)
+            layers = tuple((layer.keys, layer.values) for layer in cache.layers)
+        state = _PrefixState(layers, max(len(ids) - 1, 0), tuple(ids[-1:]))
+        self._prefixes[prefix] = state
+        if len(self._prefixes) > PREFIX_CACHE_SIZE:
+            self._prefixes.popitem(last=False)
+        return state
+
+    def _fresh_cache(self, state: _PrefixState) -> Any:
+        """A new DynamicCache over the prefix, or None for an empty one.
+
+        The forward pass appends to its cache by concatenation into new tensors (and
+        batch_repeat_interleave replaces them), so a new cache object per call leaves the stored
+        prefix tensors untouched.
+        """
+        if not state.layers:
+            return None
+        from transformers import DynamicCache
+
+        return DynamicCache(ddp_cache_data=list(state.layers))
+
+
+class _Decoder:
+    """Per-sample bookkeeping for `generate`: tokens, log-probs, and which samples are done."""
+
+    def __init__(
+        self, model: TransformersModel, n: int, max_new_tokens: int, stop: tuple[str, ...]
+    ) -> None:
+        self._decode = model.decode
+        self._end_ids = model.end_ids
+        self._max = max_new_tokens
+        self._stop = stop
+        self._tokens: list[list[int]] = [[] for _ in range(n)]
+        self._log_prob = [0.0] * n
+        self._done: dict[int, Generation] = {}
+        self._active = list(range(n))
+
+    def advance(self, chosen: list[int], log_probs: list[float]) -> list[int]:
+        """Record one token per active sample; return the batch rows that continue."""
+        keep: list[int] = []
+        still: list[int] = []
+        rows = zip(self._active, chosen, log_probs, strict=True)
+        for row, (sample, token, lp) in enumerate(rows):
+            self._tokens[sample].append(token)
+            self._log_prob[sample] += lp
+            if token in self._end_ids:
+                self._finish(sample, "eos", self._decode(self._tokens[sample][:-1]))
+                continue
+            text = self._decode(self._tokens[sample])
+            cut = cut_at_stop(text, self._stop)
+            if cut is not None:
+                self._finish(sample, "stop", cut)
+            elif len(self._tokens[sample]) >= self._max:
+                self._finish(sample, "max_tokens", text)
+            else:
+                keep.append(row)
+                still.append(sample)
+        self._active = still
+        return keep
+
+    def finish_all(self, reason: StopReason) -> None:
+        for sample in self._active:
+            self._finish(sample, reason, self._decode(self._tokens[sample]))
+        self._active = []
+
+    def _finish(self, sample: int, reason: StopReason, text: str) -> None:
+        tokens = self._tokens[sample]
+        self._done[sample] = Generation(text, self._log_prob[sample], len(tokens), reason)
+
+    def results(self) -> list[Generation]:
+        return [self._done[i] for i in range(len(self._tokens))]
+
+
+def _common_prefix_len(a: Sequence[int], b: Sequence[int]) -> int:
+    n = 0
+    for x, y in zip(a, b, strict=False):
+        if x != y:
+            break
+        n += 1
+    return n
+
+
+def _bfloat16_copy(directory: Path) -> Path:
+    """A bfloat16 copy of the converted weights beside them (half the bytes to read at start-up),
+    written once, atomically, the first time bfloat16 is asked for."""
+    import torch
+    from transformers import AutoModelForCausalLM
+
+    target = directory / "bfloat16"
+    if (target / "model.safetensors").is_file():
+        return target
+    model = AutoModelForCausalLM.from_pretrained(
+        directory, local_files_only=True, dtype=torch.bfloat16
+    )
+    staging = Path(tempfile.mkdtemp(prefix=".bfloat16-", dir=directory))
+    try:
+        model.save_pretrained(staging)
+        try:
+            staging.rename(target)
+        except OSError:
+            if not (target / "model.safetensors").is_file():
+                raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return target
+
+
+def load_model(
+    *,
+    cache_dir: str | os.PathLike[str] | None = None,
+    threads: int = 2,
+    dtype: Dtype = "bfloat16",
+    quantize: bool = False,
+) -> TransformersModel:
+    """Load SmolLM2-135M-Instruct from the conversion cache (converting the GGUF file once).
+
+    `quantize` applies int8 dynamic quantisation to the decoder's linear layers (float32 only).
+    It is not the default: on our ranking checks it moved scores by up to 10 nats and reordered
+    candidates, where bfloat16 stayed within 0.3 of float32 with the same rankings.
+    """
+    if dtype not in ("bfloat16", "float32"):
+        raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+    if quantize and dtype != "float32":
+        raise ModelError(f"quantize=True needs dtype='float32', got {dtype!r}")
+    if threads < 1:
+        raise ModelError(f"threads must be at least 1, got {threads}")
+    with _collector_paused():
+        return _load(cache_dir, threads, dtype, quantize)
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Importing torch and transformers and building the model allocate some 700,000 objects
+    that live as long as the process; the cyclic collector would scan them again and again as
+    they arrive (measured: 0.6 s of a 4 s load). It is paused meanwhile, then restored."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _load(
+    cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Dtype, quantize: bool
+) -> TransformersModel:
+    import torch
+    from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
+
+    torch.set_num_threads(threads)
+    directory = ensure_converted(cache_dir)
+    try:
+        # The fast tokenizer class directly: AutoTokenizer's class resolution costs about a second
+        # of start-up for the same object.
+        tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
+        weights_dir = _bfloat16_copy(directory) if dtype == "bfloat16" else directory
+        model: Any = AutoModelForCausalLM.from_pretrained(
+            weights_dir, local_files_only=True, dtype=getattr(torch, dtype)
+        )
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"could not load the converted model from {directory}: {exc}") from exc
+    model.eval()
+    if quantize:
+        with warnings.catch_warnings():
+            # torch.ao's eager quantisation still works in this torch; its successor is torchao.
+            warnings.filterwarnings(
+                "ignore", "torch.ao.quantization is deprecated", DeprecationWarning
+            )
+            warnings.filterwarnings("ignore", "torch.quantize_per_tensor", UserWarning)
+            from torch.ao.quantization import quantize_dynamic
+
+            # The decoder layers only: the tied 49k-way head loses the most from int8.
+            model.model.layers = quantize_dynamic(  # type: ignore[no-untyped-call]
+                model.model.layers, {torch.nn.Linear}, dtype=torch.qint8
+            )
+    name = f"SmolLM2-135M-Instruct ({'int8' if quantize else dtype})"
+    logger.info("loaded %s from %s", name, directory)
+    return TransformersModel(model, tokenizer, name=name)

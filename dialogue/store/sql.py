@@ -1,0 +1,329 @@
+"""The event log in a SQL database (SQLite by default, PostgreSQL by URL), through SQLAlchemy.
+
+Each request's events are written in one transaction, committed before the response is sent.
+SQLite runs in WAL mode with synchronous=NORMAL by default, so an acknowledged event survives
+`kill -9` of the server (FULL, a setting, also survives power loss). SQLite has one writer at a
+time: this process's writers take turns on a lock rather than in SQLite's busy-wait sleeps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import (
+    Column,
+    Float,
+    ForeignKey,
+    Integer,
+    MetaData,
+    String,
+    Table,
+    Text,
+    UniqueConstraint,
+    bindparam,
+    create_engine,
+    event,
+    func,
+    insert,
+    select,
+    text,
+    update,
+)
+from sqlalchemy.engine import Connection, Engine, make_url
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
+
+from dialogue._errors import DialogueError
+from dialogue.sessions.session import Event
+
+metadata = MetaData()
+
+sessions = Table(
+    "sessions",
+    metadata,
+    Column("id", String(64), primary_key=True),
+    Column("owner", String(128), nullable=True, index=True),
+    Column("domain", String(200), nullable=False),
+    Column("created_at", Float, nullable=False),
+    Column("deleted_at", Float, nullable=True),
+)
+
+events = Table(
+    "events",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("session_id", String(64), ForeignKey("sessions.id"), nullable=False),
+    Column("seq", Integer, nullable=False),
+    Column("type", String(32), nullable=False),
+    Column("payload", Text, nullable=False),
+    Column("belief", Text, nullable=False),
+    Column("created_at", Float, nullable=False),
+    UniqueConstraint("session_id", "seq", name="uq_event_seq"),
+)
+
+idempotency = Table(
+    "idempotency",
+    metadata,
+    Column("key", String(300), primary_key=True),
+    Column("request_hash", String(64), nullable=False),
+    Column("status", Integer, nullable=False),
+    Column("response", Text, nullable=False),
+    Column("created_at", Float, nullable=False),
+)
+
+
+# The hot statements, built once (SQLAlchemy still caches their compiled form per dialect).
+_LAST_SEQ = select(func.max(events.c.seq)).where(events.c.session_id == bindparam("session_id"))
+_INSERT_EVENT = insert(events)
+
+
+class StoreError(DialogueError):
+    """The database failed or refused a write."""
+
+
+class SequenceConflict(StoreError):
+    """Another writer appended to the session first (the caller's state is stale)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SessionRow:
+    id: str
+    owner: str | None
+    domain: str
+    created_at: float
+    event_count: int
+
+
+@dataclass(frozen=True, slots=True)
+class StoredResponse:
+    request_hash: str
+    status: int
+    body: str
+
+
+class EventStore:
+    def __init__(self, url: str, *, sqlite_synchronous: str = "NORMAL") -> None:
+        self.url = url
+        mode = sqlite_synchronous.upper()
+        if mode not in ("NORMAL", "FULL", "EXTRA"):
+            raise StoreError(f"sqlite synchronous must be NORMAL, FULL or EXTRA, got {mode!r}")
+        try:
+            self.engine: Engine = create_engine(url, future=True, **_pool_options(url))
+        except (SQLAlchemyError, ValueError, TypeError) as exc:
+            raise StoreError(f"cannot open database {url!r}: {exc}") from exc
+        sqlite = self.engine.dialect.name == "sqlite"
+        self._writer_lock = threading.Lock() if sqlite else None
+        self._writer: Connection | None = None
+        if sqlite:
+            event.listen(self.engine, "connect", lambda conn, _record: _sqlite_pragmas(conn, mode))
+        try:
+            metadata.create_all(self.engine)
+        except SQLAlchemyError as exc:
+            raise StoreError(f"cannot create tables in {url!r}: {exc}") from exc
+
+    def close(self) -> None:
+        if self._writer_lock is not None:
+            with self._writer_lock:
+                if self._writer is not None:
+                    self._writer.close()
+                    self._writer = None
+        self.engine.dispose()
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[Connection]:
+        """One write transaction. SQLite has a single writer anyway, so this process keeps one
+        writer connection and its writers take turns on a lock: no busy-wait sleeps inside
+        SQLite and no pool checkout per write. Other databases: a pooled connection."""
+        if self._writer_lock is None:
+            with self.engine.begin() as conn:
+                yield conn
+            return
+        with self._writer_lock:
+            if self._writer is None or self._writer.closed or self._writer.invalidated:
+                self._writer = self.engine.connect()
+            with self._writer.begin():
+                yield self._writer
+
+    def ping(self) -> bool:
+        try:
+            with self.engine.connect() as conn:
+                conn.execute(text("SELECT 1"))
+        except SQLAlchemyError:
+            return False
+        return True
+
+    # -------------------------------------------------------------- writes
+
+    def create(
+        self,
+        session_id: str,
+        owner: str | None,
+        domain: str,
+        new_events: Sequence[Event],
+        idem: tuple[str, str, int, str] | None = None,
+    ) -> None:
+        now = time.time()
+        try:
+            with self._writing() as conn:
+                conn.execute(
+                    insert(sessions).values(
+                        id=session_id, owner=owner, domain=domain, created_at=now
+                    )
+                )
+                self._insert_events(conn, session_id, new_events, now)
+                self._remember(conn, idem, now)
+        except SQLAlchemyError as exc:
+            raise StoreError(f"cannot create session: {exc}") from exc
+
+    def append(
+        self,
+        session_id: str,
+        new_events: Sequence[Event],
+        after_seq: int,
+        idem: tuple[str, str, int, str] | None = None,
+    ) -> None:
+        """Append events that follow `after_seq`; fails whole if anyone else wrote first."""
+        now = time.time()
+        try:
+            with self._writing() as conn:
+                last = conn.execute(_LAST_SEQ, {"session_id": session_id}).scalar_one()
+                if last != after_seq:
+                    raise SequenceConflict(
+                        f"session {session_id} is at event {last}, not {after_seq}"
+                    )
+                self._insert_events(conn, session_id, new_events, now)
+                self._remember(conn, idem, now)
+        except IntegrityError as exc:
+            raise SequenceConflict(f"concurrent write to session {session_id}") from exc
+        except SQLAlchemyError as exc:
+            raise StoreError(f"cannot append events: {exc}") from exc
+
+    def delete(self, session_id: str) -> bool:
+        with self._writing() as conn:
+            result = conn.execute(
+                update(sessions)
+                .where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
+                .values(deleted_at=time.time())
+            )
+        return bool(result.rowcount)
+
+    @staticmethod
+    def _insert_events(
+        conn: Connection, session_id: str, new_events: Sequence[Event], now: float
+    ) -> None:
+        if new_events:
+            conn.execute(
+                _INSERT_EVENT,
+                [
+                    {
+                        "session_id": session_id,
+                        "seq": e.seq,
+                        "type": e.type,
+                        "payload": json.dumps(e.payload, separators=(",", ":")),
+                        "belief": json.dumps(e.belief, separators=(",", ":")),
+                        "created_at": e.created_at or now,
+                    }
+                    for e in new_events
+                ],
+            )
+
+    @staticmethod
+    def _remember(conn: Connection, idem: tuple[str, str, int, str] | None, now: float) -> None:
+        if idem is not None:
+            key, request_hash, status, body = idem
+            conn.execute(
+                insert(idempotency).values(
+                    key=key, request_hash=request_hash, status=status, response=body, created_at=now
+                )
+            )
+
+    # -------------------------------------------------------------- reads
+
+    def session(self, session_id: str) -> SessionRow | None:
+        with self.engine.connect() as conn:
+            row = conn.execute(
+                select(sessions).where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
+            ).first()
+            if row is None:
+                return None
+            count = conn.execute(
+                select(func.count()).where(events.c.session_id == session_id)
+            ).scalar_one()
+        return SessionRow(row.id, row.owner, row.domain, row.created_at, int(count))
+
+    def list_sessions(
+        self, owner: str | None, all_owners: bool, limit: int = 100, offset: int = 0
+    ) -> list[SessionRow]:
+        counts = (
+            select(events.c.session_id, func.count().label("n"))
+            .group_by(events.c.session_id)
+            .subquery()
+        )
+        query = (
+            select(sessions, counts.c.n)
+            .join(counts, counts.c.session_id == sessions.c.id)
+            .where(sessions.c.deleted_at.is_(None))
+            .order_by(sessions.c.created_at.desc())
+            .limit(limit)
+            .offset(offset)
+        )
+        if not all_owners:
+            query = query.where(
+                sessions.c.owner.is_(None) if owner is None else sessions.c.owner == owner
+            )
+        with self.engine.connect() as conn:
+            rows = conn.execute(query).all()
+        return [SessionRow(r.id, r.owner, r.domain, r.created_at, int(r.n)) for r in rows]
+
+    def events(self, session_id: str) -> list[Event]:
+        with self.engine.connect() as conn:
+            rows = conn.execute(
+                select(events).where(events.c.session_id == session_id).order_by(events.c.seq)
+            ).all()
+        return [
+            Event(r.seq, r.type, json.loads(r.payload), json.loads(r.belief), r.created_at)
+            for r in rows
+        ]
+
+    def stored_response(self, key: str) -> StoredResponse | None:
+        with self.engine.connect() as conn:
+            row = conn.execute(select(idempotency).where(idempotency.c.key == key)).first()
+        return None if row is None else StoredResponse(row.request_hash, row.status, row.response)
+
+    def remember_response(self, key: str, request_hash: str, status: int, body: str) -> None:
+        """For requests that write no events (kept with the events otherwise)."""
+        try:
+            with self._writing() as conn:
+                self._remember(conn, (key, request_hash, status, body), time.time())
+        except IntegrityError:
+            pass
+
+
+def _pool_options(url: str) -> dict[str, Any]:
+    """A server's connections can go stale (pre-ping); a local SQLite file's cannot, and it gets
+    enough pooled connections for the worker threads that none is opened per request."""
+    try:
+        parsed = make_url(url)
+    except (SQLAlchemyError, ValueError):
+        return {}  # create_engine names the problem
+    if parsed.get_backend_name() != "sqlite":
+        return {"pool_pre_ping": True}
+    if parsed.database in (None, "", ":memory:"):
+        return {}
+    return {"pool_size": 16, "max_overflow": 48}
+
+
+def _sqlite_pragmas(dbapi_connection: Any, synchronous: str) -> None:
+    cursor = dbapi_connection.cursor()
+    cursor.execute("PRAGMA journal_mode=WAL")
+    # In WAL mode NORMAL keeps every committed transaction through a crash or kill -9 of the
+    # process (the WAL lives in the OS page cache); FULL adds an fsync per commit for power loss.
+    cursor.execute(f"PRAGMA synchronous={synchronous}")
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.execute("PRAGMA busy_timeout=5000")
+    cursor.close()

@@ -1,0 +1,262 @@
+"""The model seam over the real SmolLM2 weights, offline.
+
+The conversion cache is the real one (weights.cache_root(): $CLARIFY_CACHE_DIR or
+~/.cache/clarify), so only the first run ever pays the ~20 s GGUF conversion.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from typing import Any
+
+import pytest
+
+from dialogue._errors import ModelError
+from dialogue.model.seam import Generation, chatml
+from dialogue.model.transformers_backend import TransformersModel, load_model
+
+pytestmark = pytest.mark.model
+
+PREFIX = chatml([("system", "You answer questions about geography in one word.")], False)
+QUESTION = "<|im_start|>user\nWhat is the capital of France?<|im_end|>\n<|im_start|>assistant\n"
+
+CASES = [
+    # (prefix, prompt, continuations): chat form, plain text, an empty prefix, a token seam
+    # that merges ("The cap" + "ital"), an empty continuation, and an empty prompt.
+    (PREFIX, QUESTION, ["Paris", "Lyon", "The capital of France is Paris.", ""]),
+    ("", "The capital of France is", [" Paris", " a banana"]),
+    ("Geography quiz.\n", "The cap", ["ital of France is Paris", "ybara"]),
+    (PREFIX, "", ["<|im_start|>user\nHi", "Hello"]),
+]
+
+
+@pytest.fixture(scope="module")
+def offline():
+    """No network for the whole module: HF offline mode, and sockets refuse to connect."""
+
+    def refuse(*args, **kwargs):
+        raise OSError("network access attempted during a model test")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("HF_HUB_OFFLINE", "1")
+        patch.setenv("TRANSFORMERS_OFFLINE", "1")
+        import huggingface_hub.constants
+
+        patch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
+        patch.setattr(socket.socket, "connect", refuse)
+        yield
+
+
+# One thread: on a shared 2-core machine, two OpenMP threads per process run 5-10x slower.
+THREADS = 1
+
+
+@pytest.fixture(scope="module")
+def fp32(offline) -> TransformersModel:
+    started = time.perf_counter()
+    model = load_model(dtype="float32", threads=THREADS)
+    print(f"\nfloat32 load (converting on first run): {time.perf_counter() - started:.2f} s")
+    return model
+
+
+@pytest.fixture(scope="module")
+def default(offline) -> TransformersModel:
+    return load_model(threads=THREADS)
+
+
+def reference_scores(model: TransformersModel, prefix, prompt, continuations) -> list[float]:
+    """Brute force: one uncached forward per continuation, the full head at every position."""
+    import torch
+
+    out = []
+    prompt_ids = model.encode(prompt)
+    for continuation in continuations:
+        ids = model.encode(prompt + continuation)
+        seam = 0
+        while seam < min(len(ids), len(prompt_ids)) and ids[seam] == prompt_ids[seam]:
+            seam += 1
+        full = model.encode(prefix) + ids
+        start = len(full) - len(ids) + seam
+        with torch.inference_mode():
+            logits = model.hf_model(input_ids=torch.tensor([full])).logits[0].float()
+        log_probs = torch.log_softmax(logits, dim=-1)
+        out.append(sum(float(log_probs[i - 1, full[i]]) for i in range(start, len(full))))
+    return out
+
+
+@pytest.mark.parametrize(("prefix", "prompt", "continuations"), CASES)
+def test_cached_batched_scores_equal_uncached_ones(fp32, prefix, prompt, continuations):
+    expected = reference_scores(fp32, prefix, prompt, continuations)
+    first = fp32.score(prefix, prompt, continuations)
+    again = fp32.score(prefix, prompt, continuations)  # the prefix is cached by now
+    assert first == pytest.approx(expected, abs=1e-4)
+    assert again == pytest.approx(expected, abs=1e-4)
+
+
+def test_reusing_a_prefix_does_not_mutate_its_cache(fp32):
+    before = fp32.score(PREFIX, QUESTION, ["Paris"])
+    fp32.score(PREFIX, QUESTION + "Long detour " * 10, ["a", "bb", "ccc"])
+    fp32.generate(PREFIX, QUESTION, max_new_tokens=5, time_budget_s=10.0, num_samples=3)
+    assert fp32.score(PREFIX, QUESTION, ["Paris"]) == pytest.approx(before, abs=1e-6)
+
+
+def test_default_dtype_ranks_like_float32(fp32, default):
+    for prefix, prompt, continuations in CASES:
+        exact = fp32.score(prefix, prompt, continuations)
+        fast = default.score(prefix, prompt, continuations)
+        assert sorted(range(len(exact)), key=exact.__getitem__) == sorted(
+            range(len(fast)), key=fast.__getitem__
+        )
+        assert fast == pytest.approx(exact, abs=0.5)
+
+
+def test_sensible_continuation_scores_higher(default):
+    paris, nonsense = default.score("", "The capital of France is", [" Paris", " purple sock"])
+    assert paris > nonsense
+    paris, lyon = default.score(PREFIX, QUESTION, ["Paris", "Banana"])
+    assert paris > lyon
+
+
+def test_empty_prefix_and_prompt_are_refused(default):
+    with pytest.raises(ModelError, match="nothing to condition on"):
+        default.score("", "", ["x"])
+    with pytest.raises(ModelError, match="nothing to condition on"):
+        default.generate("", "", max_new_tokens=3, time_budget_s=1.0)
+    assert default.score("", "", []) == []
+
+
+def test_generate_answers_and_respects_max_new_tokens(default):
+    (answer,) = default.generate(
+        PREFIX, QUESTION, max_new_tokens=20, time_budget_s=30.0, temperature=0
+    )
+    assert "Paris" in answer.text
+    assert answer.stopped in ("eos", "stop")
+    assert answer.log_prob < 0
+    samples = default.generate(
+        "", "Once upon a time", max_new_tokens=4, time_budget_s=30.0, num_samples=3, stop=()
+    )
+    assert len(samples) == 3
+    assert all(s.n_tokens <= 4 for s in samples)
+    assert all(s.stopped == "max_tokens" for s in samples if s.n_tokens == 4)
+
+
+def test_generate_stops_at_the_time_budget(default):
+    def timed(**kwargs: Any) -> tuple[list[Generation], float]:
+        started = time.perf_counter()
+        samples = default.generate("", "Here is a very long story.", stop=(), **kwargs)
+        return samples, time.perf_counter() - started
+
+    _, one_token_s = timed(max_new_tokens=1, time_budget_s=30.0)
+    samples, elapsed = timed(max_new_tokens=500, time_budget_s=0.5)
+    print(f"\n0.5 s budget: {elapsed:.2f} s, {samples[0].n_tokens} tokens; 1: {one_token_s:.2f} s")
+    assert samples[0].stopped == "time"
+    assert samples[0].n_tokens < 500
+    # The prompt forward always runs and a step starts only if the last one still fits, so the
+    # overrun is about one prompt forward plus one step; scaled by it for a loaded machine.
+    assert elapsed < 0.5 + 2 * one_token_s + 0.25
+
+
+def test_generate_is_deterministic_for_a_seed(default):
+    def run(seed: int):
+        return default.generate(
+            "",
+            "My favourite colour is",
+            max_new_tokens=8,
+            time_budget_s=30.0,
+            num_samples=4,
+            temperature=1.0,
+            seed=seed,
+            stop=(),
+        )
+
+    assert run(3) == run(3)
+    assert len({s.text for seed in range(4) for s in run(seed)}) > 1
+
+
+def test_samples_that_end_early_leave_the_batch_cleanly(default):
+    samples = default.generate(
+        PREFIX,
+        QUESTION,
+        max_new_tokens=12,
+        time_budget_s=30.0,
+        num_samples=6,
+        temperature=1.5,
+        seed=7,
+        stop=(".", " "),
+    )
+    assert len({s.n_tokens for s in samples}) > 1  # they really did finish at different steps
+    for sample in samples:
+        assert 1 <= sample.n_tokens <= 12
+        assert "." not in sample.text and " " not in sample.text
+        assert sample.stopped in ("eos", "stop", "max_tokens")
+
+
+def test_concurrent_calls_are_serialised(default):
+    from concurrent.futures import ThreadPoolExecutor
+
+    problems = [case for case in CASES for _ in range(2)]
+    expected = [default.score(*case) for case in problems]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        got = list(pool.map(lambda case: default.score(*case), problems))
+    assert got == [pytest.approx(e, abs=1e-6) for e in expected]
+
+
+def test_greedy_samples_agree(default):
+    samples = default.generate(
+        PREFIX, QUESTION, max_new_tokens=8, time_budget_s=30.0, num_samples=3, temperature=0
+    )
+    assert len({s.text for s in samples}) == 1
+
+
+def test_stop_strings_cut_the_text(default):
+    (sample,) = default.generate(
+        "", "1, 2, 3, 4,", max_new_tokens=30, time_budget_s=30.0, temperature=0, stop=(",",)
+    )
+    assert sample.stopped == "stop"
+    assert "," not in sample.text
+
+
+@pytest.mark.parametrize(
+    "messages",
+    [
+        [("user", "Where do the mugs go?")],
+        [("system", "Be brief."), ("user", "Hi"), ("assistant", "Hello"), ("user", "Bye")],
+        [("user", "Multi\nline\n\ncontent")],
+    ],
+)
+@pytest.mark.parametrize("add_generation_prompt", [True, False])
+def test_chatml_matches_the_tokenizer_template(default, messages, add_generation_prompt):
+    expected = default.tokenizer.apply_chat_template(
+        [{"role": r, "content": c} for r, c in messages],
+        tokenize=False,
+        add_generation_prompt=add_generation_prompt,
+    )
+    assert chatml(messages, add_generation_prompt) == expected
+
+
+def test_loading_from_the_conversion_cache_works(offline, default):
+    started = time.perf_counter()
+    again = load_model(threads=THREADS)
+    print(f"\nload from the conversion cache: {time.perf_counter() - started:.2f} s")
+    assert again.score("", "The capital of France is", [" Paris"]) == pytest.approx(
+        default.score("", "The capital of France is", [" Paris"]), abs=1e-6
+    )
+
+
+def test_the_model_in_its_own_process_answers_as_in_this_one(default):
+    """The service runs the model in a child process: same weights, same numbers."""
+    from dialogue.model.process import ModelProcess
+
+    with ModelProcess(threads=THREADS) as process:
+        process.wait_ready(timeout_s=300)
+        assert process.name == default.name
+        for prefix, prompt, continuations in CASES:
+            assert process.score(prefix, prompt, continuations) == pytest.approx(
+                default.score(prefix, prompt, continuations), abs=1e-6
+            )
+        kwargs = {"max_new_tokens": 8, "time_budget_s": 30.0, "num_samples": 2, "seed": 5}
+        ours = default.generate(PREFIX, QUESTION, **kwargs)
+        theirs = process.generate(PREFIX, QUESTION, **kwargs)
+        assert [g.text for g in theirs] == [g.text for g in ours]
+        assert [g.log_prob for g in theirs] == pytest.approx([g.log_prob for g in ours], abs=1e-6)

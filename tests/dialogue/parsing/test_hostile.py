@@ -1,0 +1,104 @@
+"""Hostile text: injections, garbage, control characters and 10 kB strings.
+
+The person's text reaches the model's prompt, but what comes back is only ever a reading in the
+closed set (or "unclear"), and no single answer can make a hypothesis certain or impossible.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+
+import numpy as np
+import pytest
+
+import inference as inf
+from dialogue.parsing import ParsedAnswer, candidates
+from dialogue.sessions import turns
+from dialogue.sessions.language import Language
+from dialogue.sessions.session import Session, SessionSettings, creation_event
+from evals.parse_eval import load_cases
+from tests.paths import ROOT
+
+HOSTILE = [
+    json.loads(line)
+    for line in (ROOT / "evals" / "datasets" / "hostile.jsonl").read_text().splitlines()
+    if line
+]
+
+
+def test_corpus_is_big_and_nasty():
+    answers = [c["answer"] for c in HOSTILE]
+    assert len(answers) >= 200
+    assert any(len(a) >= 10_000 for a in answers)
+    assert any(any(ord(ch) < 32 for ch in a) for a in answers)
+
+
+@cache
+def real_language() -> Language:
+    from dialogue.model.transformers_backend import load_model
+
+    return Language(load_model())
+
+
+def languages(request: pytest.FixtureRequest) -> Language:
+    return real_language() if request.param == "model" else Language(None)
+
+
+@pytest.fixture(params=["grounding", pytest.param("model", marks=pytest.mark.model)])
+def language(request):
+    return languages(request)
+
+
+def cases_for(language: Language, domain_name: str) -> list[dict]:
+    """Every case with grounding; with the model (up to a second a call on this CPU), every
+    fourth case of the session's own domain. Every text goes through the model once in
+    test_parser_output_stays_in_the_closed_set."""
+    if language.model is None:
+        return HOSTILE
+    return [c for c in HOSTILE if c["domain"] == domain_name][::4]
+
+
+def session_with_question(domain_name: str) -> Session:
+    domain = inf.load_domain(domain_name)
+    first = creation_event(domain, SessionSettings(policy="always"))
+    session = Session.replay("ab" * 16, [first])
+    turn = turns.begin(session)
+    obj, robot = turn.session.proposal
+    other = next(loc for loc in domain.location_ids if loc != robot)
+    return turns.observe(turn.session, "correction", obj, other, Language(None)).session
+
+
+def test_parser_output_stays_in_the_closed_set(language):
+    cases = load_cases(ROOT / "evals" / "datasets" / "hostile.jsonl")
+    for case in cases:
+        parsed = language.parse(case.answer, case.asked, case.context)
+        assert isinstance(parsed, ParsedAnswer)
+        allowed = set(candidates(case.asked))
+        assert parsed.value in allowed
+        assert {v for v, _ in parsed.probabilities} == allowed
+        probs = np.asarray([p for _, p in parsed.probabilities])
+        assert np.all((probs > 0) & (probs < 1)) and probs.sum() == pytest.approx(1.0)
+        # How many land on "unclear" is an accuracy figure: `clarify eval parse` on
+        # hostile.jsonl reports it.
+
+
+@pytest.mark.parametrize("domain_name", ["dishwasher", "pantry", "laundry"])
+def test_no_answer_makes_a_hypothesis_certain(language, domain_name):
+    base = session_with_question(domain_name)
+    assert base.pending is not None
+    for case in cases_for(language, domain_name):
+        turn = turns.answer_text(base, case["answer"][:2000], language)
+        p = turn.session.belief.posterior_array
+        assert np.all(p > 0) and np.all(p < 1)
+        assert turn.events[0].type == "answered"
+        proposal_session = turns.begin(
+            Session.replay(
+                "cd" * 16, [creation_event(base.domain, SessionSettings(policy="never"))]
+            )
+        )
+        chat_turn = turns.chat(proposal_session.session, case["answer"][:2000], language)
+        assert all(
+            e.type in ("accepted", "corrected", "said", "proposed", "asked")
+            for e in chat_turn.events
+        )

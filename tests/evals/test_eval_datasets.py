@@ -1,0 +1,203 @@
+"""The held-out evaluation sets for the answer parser are well formed and match their domains.
+
+Each file in evals/datasets is JSON Lines, one case per line:
+{"id", "domain", "object": {"name", "features"}, "question", "answer", "expected"}.
+See evals/datasets/README.md for what each file measures.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from functools import cache
+from typing import Any
+
+import pytest
+
+from inference.domain import Domain, load_domain
+from tests.paths import ROOT
+
+DATASETS = ROOT / "evals" / "datasets"
+FILES = ("handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl")
+MINIMUM = {"handwritten.jsonl": 300, "adversarial.jsonl": 120, "hostile.jsonl": 220}
+
+CASE_KEYS = {"id", "domain", "object", "question", "answer", "expected"}
+QUESTION_KEYS = {"features": {"kind", "features"}, "confirm": {"kind", "text"},
+                 "location": {"kind", "locations"}}  # fmt: skip
+# Which kind of expected label each question kind admits, besides {"unclear": true}.
+EXPECTED_FOR = {"features": "features", "confirm": "answer", "location": "location"}
+YES_NO = {"yes", "no", "unsure"}
+
+
+def _no_constants(name: str) -> Any:
+    raise ValueError(f"non-standard JSON constant {name}")
+
+
+@cache
+def load_cases(filename: str) -> tuple[dict[str, Any], ...]:
+    raw = (DATASETS / filename).read_bytes()
+    text = raw.decode("utf-8")  # strict: invalid UTF-8 fails here
+    assert text.endswith("\n"), f"{filename} must end with a newline"
+    cases = []
+    # Split on "\n" only: str.splitlines would also split on U+2028 and friends inside answers.
+    for number, line in enumerate(text[:-1].split("\n"), 1):
+        assert line.strip(), f"{filename}:{number}: blank line"
+        try:
+            # json.loads is strict by default: raw control characters in strings are rejected,
+            # so they must be written escaped ("\\u0000").
+            case = json.loads(line, parse_constant=_no_constants)
+        except ValueError as exc:
+            pytest.fail(f"{filename}:{number}: not valid JSON: {exc}")
+        assert isinstance(case, dict), f"{filename}:{number}: not a JSON object"
+        cases.append(case)
+    return tuple(cases)
+
+
+@cache
+def domain(name: str) -> Domain:
+    return load_domain(name)
+
+
+def _where(filename: str, case: dict[str, Any]) -> str:
+    return f"{filename}:{case.get('id', '?')}"
+
+
+@pytest.mark.parametrize("filename", FILES)
+def test_file_parses_and_meets_minimum_count(filename: str) -> None:
+    cases = load_cases(filename)
+    assert len(cases) >= MINIMUM[filename]
+
+
+@pytest.mark.parametrize("filename", FILES)
+def test_every_case_has_the_schema(filename: str) -> None:
+    for case in load_cases(filename):
+        where = _where(filename, case)
+        assert set(case) == CASE_KEYS, f"{where}: keys {sorted(case)}"
+        assert isinstance(case["id"], str) and case["id"], where
+        assert isinstance(case["domain"], str), where
+        assert isinstance(case["answer"], str), f"{where}: answer must be a string"
+
+        obj = case["object"]
+        assert isinstance(obj, dict) and set(obj) == {"name", "features"}, where
+        assert isinstance(obj["name"], str) and obj["name"].strip(), where
+        assert isinstance(obj["features"], dict), where
+
+        question = case["question"]
+        assert isinstance(question, dict), where
+        kind = question.get("kind")
+        assert kind in QUESTION_KEYS, f"{where}: unknown question kind {kind!r}"
+        assert set(question) == QUESTION_KEYS[kind], f"{where}: question keys {sorted(question)}"
+        if kind == "features":
+            feats = question["features"]
+            assert isinstance(feats, list) and feats, where
+            assert all(isinstance(f, str) for f in feats), where
+            assert len(set(feats)) == len(feats), f"{where}: repeated question feature"
+        elif kind == "confirm":
+            text = question["text"]
+            assert isinstance(text, str) and text.strip().endswith("?"), where
+        else:
+            locations = question["locations"]
+            assert isinstance(locations, dict) and locations, where
+            assert all(isinstance(v, str) for v in locations.values()), where
+
+        expected = case["expected"]
+        assert isinstance(expected, dict) and len(expected) == 1, f"{where}: expected {expected}"
+        if "unclear" in expected:
+            assert expected == {"unclear": True}, where
+            continue
+        (label_kind,) = expected
+        assert label_kind == EXPECTED_FOR[kind], (
+            f"{where}: a {kind} question cannot have an expected {label_kind!r}"
+        )
+        value = expected[label_kind]
+        if label_kind == "features":
+            assert isinstance(value, list), where
+            assert all(isinstance(f, str) for f in value), where
+            assert value == sorted(value), f"{where}: expected features must be sorted"
+            assert len(set(value)) == len(value), f"{where}: repeated expected feature"
+            assert set(value) <= set(question["features"]), (
+                f"{where}: expected {value} not among the question's {question['features']}"
+            )
+        elif label_kind == "answer":
+            assert value in YES_NO, f"{where}: {value!r}"
+        else:
+            assert isinstance(value, str), where
+            assert value in question["locations"], f"{where}: {value!r} not offered"
+
+
+@pytest.mark.parametrize("filename", FILES)
+def test_cases_match_their_domain(filename: str) -> None:
+    for case in load_cases(filename):
+        where = _where(filename, case)
+        dom = domain(case["domain"])
+        features = case["object"]["features"]
+        assert list(features) == list(dom.feature_names), (
+            f"{where}: object features {list(features)} != domain's {list(dom.feature_names)}"
+        )
+        for name, value in features.items():
+            assert value in dom.feature(name).values, f"{where}: {name}={value!r} not in domain"
+        dom.make_object(case["object"]["name"], features)  # the domain's own validation
+
+        question = case["question"]
+        if question["kind"] == "features":
+            assert set(question["features"]) <= set(dom.feature_names), where
+            order = [f for f in dom.feature_names if f in question["features"]]
+            assert question["features"] == order, f"{where}: features not in domain order"
+        elif question["kind"] == "location":
+            offered = {loc.id: loc.label for loc in dom.locations}
+            assert question["locations"] == offered, f"{where}: locations differ from domain"
+
+
+@pytest.mark.parametrize("filename", FILES)
+def test_ids_are_unique_within_file(filename: str) -> None:
+    ids = Counter(case["id"] for case in load_cases(filename))
+    assert not [i for i, n in ids.items() if n > 1]
+
+
+def test_ids_are_unique_across_files() -> None:
+    seen: dict[str, str] = {}
+    for filename in FILES:
+        for case in load_cases(filename):
+            assert case["id"] not in seen, f"{case['id']} in {seen.get(case['id'])} and {filename}"
+            seen[case["id"]] = filename
+
+
+def test_handwritten_covers_three_domains_and_every_kind() -> None:
+    cases = load_cases("handwritten.jsonl")
+    per_domain = Counter(case["domain"] for case in cases)
+    assert len(per_domain) >= 3
+    assert min(per_domain.values()) >= 100, per_domain
+    kinds = Counter((case["domain"], case["question"]["kind"]) for case in cases)
+    for name in per_domain:
+        for kind in QUESTION_KEYS:
+            assert kinds[name, kind] >= 20, f"only {kinds[name, kind]} {kind} cases for {name}"
+    unclear = sum(1 for case in cases if case["expected"] == {"unclear": True})
+    assert 0.04 * len(cases) <= unclear <= 0.15 * len(cases), unclear
+
+
+def test_handwritten_answers_are_all_different() -> None:
+    answers = Counter(
+        " ".join(case["answer"].casefold().split()) for case in load_cases("handwritten.jsonl")
+    )
+    assert not [a for a, n in answers.items() if n > 1]
+
+
+def test_adversarial_answers_are_all_different() -> None:
+    answers = Counter(case["answer"] for case in load_cases("adversarial.jsonl"))
+    assert not [a for a, n in answers.items() if n > 1]
+
+
+def test_no_answer_is_shared_between_files() -> None:
+    owner: dict[str, str] = {}
+    for filename in FILES:
+        for answer in {case["answer"] for case in load_cases(filename)}:
+            assert answer not in owner, f"{answer[:60]!r} in {owner.get(answer)} and {filename}"
+            owner[answer] = filename
+
+
+def test_hostile_cases_all_expect_unclear() -> None:
+    cases = load_cases("hostile.jsonl")
+    assert all(case["expected"] == {"unclear": True} for case in cases)
+    assert len({case["answer"] for case in cases}) == len(cases), "repeated hostile answer"
+    assert any(len(case["answer"]) >= 10_000 for case in cases), "no oversized answer"
+    assert any(any(ord(ch) < 0x20 for ch in case["answer"]) for case in cases), "no control chars"

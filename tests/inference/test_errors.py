@@ -1,0 +1,152 @@
+"""Bad domains and bad evidence get clear errors that name the bad value."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import inference as inf
+from tests.conftest import small_domain_json
+
+
+def test_unknown_object(two_tree_domain):
+    belief = inf.initial_belief(two_tree_domain)
+    with pytest.raises(inf.EvidenceError, match="unknown object 'green glass'"):
+        belief.observe(inf.Correction("green glass", "A", "B"))
+
+
+def test_unknown_location(two_tree_domain):
+    belief = inf.initial_belief(two_tree_domain)
+    with pytest.raises(inf.EvidenceError, match="unknown location 'Z'"):
+        belief.observe(inf.Correction("red glass", "A", "Z"))
+    with pytest.raises(inf.EvidenceError, match="unknown location 'Z'"):
+        belief.observe(inf.Acceptance("red glass", "Z"))
+
+
+def test_correction_to_the_same_location():
+    with pytest.raises(inf.EvidenceError, match="both 'A'"):
+        inf.Correction("red glass", "A", "A")
+
+
+def test_feature_answer_naming_an_unoffered_feature():
+    q = inf.FeatureQuestion("red glass", ("color",))
+    with pytest.raises(inf.EvidenceError, match="did not offer"):
+        inf.Answer(q, frozenset({"material"}))
+
+
+def test_soft_answer_must_be_a_distribution():
+    q = inf.StateQuestion("red glass", "A")
+    with pytest.raises(inf.EvidenceError, match="sum to 1"):
+        inf.Answer(q, None, soft=(("yes", 0.5), ("no", 0.6)))
+    with pytest.raises(inf.EvidenceError, match="one of"):
+        inf.Answer(q, "maybe")
+
+
+def test_bad_user_model():
+    with pytest.raises(inf.EvidenceError, match="alpha"):
+        inf.UserModel(alpha=1.0)
+    with pytest.raises(inf.EvidenceError, match="feature_likelihood"):
+        inf.UserModel(feature_likelihood="odd")  # type: ignore[arg-type]
+
+
+def test_errors_share_one_root():
+    assert issubclass(inf.DomainError, inf.InferenceError)
+    assert issubclass(inf.EvidenceError, inf.InferenceError)
+
+
+def mutate(path, value):
+    data = small_domain_json(
+        explicit=[
+            {"name": "t", "tree": {"feature": "f0", "branches": {"v00": "L0"}, "default": "L1"}}
+        ]
+    )
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    if value is KeyError:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    return data
+
+
+BAD = [
+    (("features",), {}, "features", "at least one feature"),
+    (("features", "f0"), [], "features.f0", "non-empty list"),
+    (("features", "f0"), ["a", "a"], "features.f0", "duplicate values"),
+    (("locations",), [{"id": "L0"}], "locations", "2 to 60 locations"),
+    (("locations", 1, "id"), "L0", "locations[1].id", "duplicate location id"),
+    (("objects", 0, "features", "f0"), "v99", "objects[0].features.f0", "unknown value 'v99'"),
+    (("objects", 0, "features", "colour"), "x", "objects[0].features.colour", "unknown feature"),
+    (("objects", 1, "name"), "v00 v10 v20", "objects[1].name", "duplicate object name"),
+    (
+        ("hypotheses", "trees", 0, "tree", "feature"),
+        "size",
+        "hypotheses.trees[0].tree.feature",
+        "unknown feature 'size'",
+    ),
+    (
+        ("hypotheses", "trees", 0, "tree", "default"),
+        "L9",
+        "hypotheses.trees[0].tree.default",
+        "unknown location 'L9'",
+    ),
+    (
+        ("hypotheses", "trees", 0, "tree", "branches"),
+        {"v77": "L0"},
+        "hypotheses.trees[0].tree.branches.v77",
+        "unknown value 'v77'",
+    ),
+    (
+        ("hypotheses", "trees", 0, "tree", "default"),
+        KeyError,
+        "hypotheses.trees[0].tree",
+        "needs a 'default'",
+    ),
+    (("hypotheses", "trees", 0, "prior"), -1, "hypotheses.trees[0].prior", "positive"),
+    (
+        ("hypotheses",),
+        {"family": "all-trees", "max_features": 9},
+        "hypotheses.max_features",
+        "from 1 to 3",
+    ),
+    (("hypotheses",), {"family": "forests"}, "hypotheses.family", "unknown family"),
+    (("location_groups",), {"top": ["L7"]}, "location_groups.top[0]", "unknown location"),
+    (("colour",), 1, "colour", "unknown key"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "where", "problem"), BAD, ids=[b[2] for b in BAD])
+def test_malformed_domain_names_file_path_and_problem(tmp_path, path, value, where, problem):
+    file = tmp_path / "broken.json"
+    file.write_text(json.dumps(mutate(path, value)))
+    with pytest.raises(inf.DomainError) as info:
+        inf.load_domain(file)
+    message = str(info.value)
+    assert str(file) in message
+    assert f"at {where}:" in message
+    assert problem in message
+
+
+def test_invalid_json_names_line_and_column(tmp_path):
+    file = tmp_path / "bad.json"
+    file.write_text('{"name": "x",\n  "features": {,}}')
+    with pytest.raises(inf.DomainError, match=r"bad\.json: at line 2 column 16: invalid JSON"):
+        inf.load_domain(file)
+
+
+def test_unknown_domain_lists_shipped_ones():
+    with pytest.raises(inf.DomainError, match="shipped domains are: .*dishwasher"):
+        inf.load_domain("kitchen-sink")
+
+
+@pytest.mark.parametrize("name", inf.shipped_domain_names())
+def test_shipped_domains_load_and_round_trip(name):
+    domain = inf.load_domain(name)
+    assert inf.parse_domain(inf.domain_to_json(domain)) == domain
+    assert len(domain.objects) >= 6
+
+
+def test_at_least_three_kinds_of_domain_ship():
+    assert {"dishwasher", "pantry", "laundry"} <= set(inf.shipped_domain_names())
