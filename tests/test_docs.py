@@ -286,3 +286,18 @@ def test_the_domain_error_in_the_docs_is_the_real_message():
     with pytest.raises(inf.DomainError) as raised:
         inf.parse_domain(misspelt, "desk.json")
     assert str(raised.value) == marked_block(ENGINE, "domain error").strip()
+
+
+def test_the_engine_api_in_the_readme_runs():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## The engine API") :]
+    code = re.search(r"```python\n(.*?)\n```", section, re.DOTALL)
+    assert code, "the README's engine API section has no python block"
+    names: dict[str, object] = {}
+    exec(compile(code.group(1), "README.md", "exec"), names)
+    question, belief = names["question"], names["belief"]
+    assert isinstance(question, inf.FeatureQuestion)
+    assert question.features == ("color", "material", "type")
+    assert isinstance(belief, inf.ExplicitBelief)
+    assert belief.best_location("red glass cup") == "Q1"
+    assert sum(belief.posterior().values()) == pytest.approx(1.0)
