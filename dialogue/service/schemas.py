@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
 Text = Annotated[str, StringConstraints(max_length=2000)]
 Name = Annotated[str, StringConstraints(min_length=1, max_length=200)]
@@ -69,6 +69,17 @@ class AnswerIn(Strict):
     answer: Literal["yes", "no", "unsure"] | None = None
     location: Name | None = None
     text: Text | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> AnswerIn:
+        given = [
+            k for k in ("features", "answer", "location", "text") if getattr(self, k) is not None
+        ]
+        if len(given) != 1:
+            raise ValueError(
+                f"give exactly one of features, answer, location or text, got {given or 'none'}"
+            )
+        return self
 
 
 # ---------------------------------------------------------------- responses
@@ -184,6 +195,10 @@ class ReadyOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: str
+    code: str | None = Field(default=None, description="a stable machine-readable error code")
+    request_id: str | None = Field(
+        default=None, description="on 500: the id under which the server logged the error"
+    )
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -196,6 +211,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         (413, "request body too large"),
         (422, "invalid request"),
         (429, "rate limit exceeded (see Retry-After)"),
+        (500, "a bug in the server, logged under the request id (also in X-Request-ID)"),
         (503, "not ready or overloaded (see Retry-After)"),
     ]
 }

@@ -32,7 +32,6 @@ class Settings(BaseSettings):
     phrase_wait_s: float = Field(default=1.0, ge=0, le=60)
     session_cache_size: int = Field(default=256, ge=1)
     max_body_bytes: int = Field(default=1_000_000, ge=1_000)
-    max_text_chars: int = Field(default=2_000, ge=10)
     cors_origins: list[str] = []
     # "name=sha256hex,name2=sha256hex" (see `clarify hash-key`); empty means auth off, which is
     # only allowed on a loopback address.
@@ -49,9 +48,6 @@ class Settings(BaseSettings):
             return [e.strip() for e in text.split(",") if e.strip()]
 
         return split(self.api_keys), split(self.admin_keys)
-
-    default_policy: str = "eig"
-    default_cost: float = 0.15
 
 
 @lru_cache

@@ -6,6 +6,8 @@ import threading
 from collections import OrderedDict
 from typing import Any
 
+from starlette.responses import Response
+
 import inference as inf
 from dialogue.service import schemas
 from dialogue.sessions.session import PendingQuestion, Session
@@ -133,3 +135,14 @@ def turn_out(turn: Turn) -> schemas.TurnOut:
         messages=[message_out(turn.session, r) for r in turn.replies],
         session=session_out(turn.session),
     )
+
+
+def render_turn(turn: Turn) -> str:
+    """The response body of a turn; also what an Idempotency-Key stores (the same bytes)."""
+    return turn_out(turn).model_dump_json()
+
+
+def turn_response(body: str, status: int = 200) -> Response:
+    # The body was rendered from schemas.TurnOut already (in the worker thread, and stored
+    # under the Idempotency-Key if one came): sent as it is, not validated and dumped again.
+    return Response(body, status_code=status, media_type="application/json")

@@ -27,6 +27,7 @@ from dialogue.sessions.session import (
     Session,
     SessionError,
     SessionSettings,
+    UnavailableError,
     creation_event,
 )
 from dialogue.sessions.turns import Turn, begin
@@ -37,16 +38,18 @@ Render = Callable[[Turn], str]
 Idem = tuple[str, str, int] | None
 
 
-class NotReadyError(SessionError):
+class NotReadyError(UnavailableError):
+    """The language model is still loading."""
+
     def __init__(self) -> None:
-        super().__init__("the language model is still loading; try again shortly", 503)
+        super().__init__("the language model is still loading; try again shortly")
 
 
-class BusyError(SessionError):
+class BusyError(UnavailableError):
     """More free-text requests are waiting for the model than it could read in good time."""
 
     def __init__(self) -> None:
-        super().__init__("the language model is busy; try again shortly", 503)
+        super().__init__("the language model is busy; try again shortly")
 
 
 class SessionManager:

@@ -29,21 +29,26 @@ EventType = Literal["created", "proposed", "accepted", "corrected", "asked", "an
 
 
 class SessionError(DialogueError):
-    """A request that does not fit the session's state; `status` is the HTTP status it maps to."""
+    """A request that does not fit the session's state or its domain (the client can fix it).
 
-    def __init__(self, message: str, status: int = 422) -> None:
-        super().__init__(message)
-        self.status = status
+    Plain exception types, free of HTTP: the service alone maps them to statuses."""
 
 
 class NotFoundError(SessionError):
-    def __init__(self, message: str) -> None:
-        super().__init__(message, 404)
+    """The session, or an object named in the request, does not exist (for this caller)."""
 
 
 class ConflictError(SessionError):
-    def __init__(self, message: str) -> None:
-        super().__init__(message, 409)
+    """The request is valid but not now: another question is pending, nothing is proposed, a
+    request with the same idempotency key is still running."""
+
+
+class UnavailableError(SessionError):
+    """The request cannot be served now but may be later (the model loading or busy)."""
+
+
+class CorruptLogError(DialogueError):
+    """A stored event log does not replay: a bug or a damaged database, never the client's."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,7 +151,7 @@ class Session:
     @classmethod
     def replay(cls, session_id: str, events: list[Event]) -> Session:
         if not events or events[0].type != "created":
-            raise SessionError(f"session {session_id} has no creation event")
+            raise CorruptLogError(f"session {session_id} has no creation event")
         first = events[0].payload
         domain = inf.parse_domain(first["domain"], source=f"session {session_id}")
         settings = SessionSettings(**first["settings"])
@@ -166,7 +171,7 @@ class Session:
     def apply(self, event: Event) -> None:
         """The state transition for one event (no model calls, no I/O)."""
         if event.seq != self.seq + 1 and not (event.type == "created" and event.seq == 1):
-            raise SessionError(f"event {event.seq} does not follow event {self.seq}")
+            raise CorruptLogError(f"event {event.seq} does not follow event {self.seq}")
         p = event.payload
         if event.type == "proposed":
             self.proposal = (p["object"], p["location"])
@@ -182,7 +187,7 @@ class Session:
             self.pending = PendingQuestion(event.seq, question, p["text"])
         elif event.type == "answered":
             if self.pending is None:
-                raise SessionError("an answer event without a pending question")
+                raise CorruptLogError("an answer event without a pending question")
             answer = answer_from_json(self.pending.question, p["evidence"])
             self.belief = self.belief.observe(answer)
             if p.get("unclear") and p.get("reask"):
@@ -197,11 +202,11 @@ class Session:
         elif event.type == "said":
             self.awaiting_location = bool(p.get("awaiting_location", False))
         else:
-            raise SessionError(f"unknown event type {event.type!r}")
+            raise CorruptLogError(f"unknown event type {event.type!r}")
         self.seq = event.seq
         self.last_belief = summary = belief_summary(self.belief)
         if event.belief and not _same_summary(event.belief, summary):
-            raise SessionError(f"replaying event {event.seq} gave a different belief")
+            raise CorruptLogError(f"replaying event {event.seq} gave a different belief")
 
     def _placed(self, obj: str, location: str) -> None:
         self.placements[obj] = location
@@ -285,12 +290,14 @@ def creation_event(
 
 __all__ = [
     "ConflictError",
+    "CorruptLogError",
     "Event",
     "NotFoundError",
     "PendingQuestion",
     "Session",
     "SessionError",
     "SessionSettings",
+    "UnavailableError",
     "answer_to_json",
     "belief_summary",
     "creation_event",

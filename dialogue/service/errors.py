@@ -1,0 +1,161 @@
+"""The one boundary where errors become HTTP: the lower layers raise plain exception types.
+
+- `ERROR_MAP` gives each expected error type its status and code (first match wins, so a
+  subclass comes before its base);
+- every other exception, a bare `ValueError` from our own code included, is a bug: logged with a
+  request id, answered 500 with that id in the body; every response carries `X-Request-ID`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import uuid
+from typing import Any
+
+from fastapi import FastAPI, Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+import inference as inf
+from dialogue._errors import ModelUnavailableError
+from dialogue.service.deps import Replay
+from dialogue.sessions.session import (
+    ConflictError,
+    NotFoundError,
+    SessionError,
+    UnavailableError,
+)
+from dialogue.store.sql import SequenceConflict, StoreError
+
+log = logging.getLogger("clarify.service")
+
+REQUEST_ID_HEADER = "X-Request-ID"
+
+# (type, status, code, headers): the first entry the exception is an instance of applies.
+ERROR_MAP: tuple[tuple[type[Exception], int, str, dict[str, str]], ...] = (
+    (SequenceConflict, 409, "conflict", {}),
+    (StoreError, 503, "store_unavailable", {"Retry-After": "1"}),
+    (ModelUnavailableError, 503, "model_unavailable", {"Retry-After": "5"}),
+    (NotFoundError, 404, "not_found", {}),
+    (ConflictError, 409, "conflict", {}),
+    (UnavailableError, 503, "unavailable", {"Retry-After": "2"}),
+    (SessionError, 422, "invalid_request", {}),
+    (inf.DomainError, 422, "invalid_domain", {}),
+    (inf.EvidenceError, 422, "invalid_evidence", {}),
+    (inf.QuestionError, 422, "invalid_question", {}),
+)
+
+
+def error_body(detail: str, code: str, request_id: str | None = None) -> dict[str, Any]:
+    body: dict[str, Any] = {"detail": detail, "code": code}
+    if request_id is not None:
+        body["request_id"] = request_id
+    return body
+
+
+async def mapped_error(request: Request, exc: Exception) -> Response:
+    for exc_type, status, code, headers in ERROR_MAP:
+        if isinstance(exc, exc_type):
+            return JSONResponse(error_body(str(exc), code), status_code=status, headers=headers)
+    raise exc  # not an expected error: the request-id middleware answers 500
+
+
+async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """Validation errors in the same {"detail": text} shape as every other error."""
+    parts = []
+    for error in exc.errors():
+        where = ".".join(str(x) for x in error.get("loc", ()) if x != "body")
+        parts.append(
+            f"{where}: {error.get('msg', 'invalid')}" if where else str(error.get("msg", "invalid"))
+        )
+    return JSONResponse(error_body("; ".join(parts) or "invalid request", "invalid_request"), 422)
+
+
+async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+    """Starlette's own errors (unknown path, wrong method); a 405 names every method of the
+    path in Allow, not just one route's."""
+    if exc.status_code != 405:
+        return JSONResponse(
+            error_body(str(exc.detail), _HTTP_CODES.get(exc.status_code, "http_error")),
+            status_code=exc.status_code,
+            headers=getattr(exc, "headers", None),
+        )
+    methods: set[str] = set()
+    for route in request.app.routes:
+        if isinstance(route, APIRoute) and route.path_regex.match(request.url.path):
+            methods |= route.methods or set()
+    return JSONResponse(
+        error_body("Method Not Allowed", "method_not_allowed"),
+        status_code=405,
+        headers={"Allow": ", ".join(sorted(methods))},
+    )
+
+
+_HTTP_CODES = {400: "bad_request", 404: "not_found", 413: "body_too_large"}
+
+
+async def replay_response(request: Request, exc: Replay) -> Response:
+    return Response(
+        exc.body,
+        status_code=exc.status,
+        media_type="application/json",
+        headers={"Idempotent-Replayed": "true"},
+    )
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    for exc_type, *_ in ERROR_MAP:
+        app.add_exception_handler(exc_type, mapped_error)
+    app.add_exception_handler(Replay, replay_response)  # type: ignore[arg-type]
+    app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
+
+
+class RequestIdMiddleware:
+    """Gives each request an id (in `request.state.request_id` and the X-Request-ID response
+    header) and turns any exception no handler mapped into a logged 500 carrying that id."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        request_id = uuid.uuid4().hex
+        scope.setdefault("state", {})["request_id"] = request_id
+        started = False
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                headers = [*message.get("headers", []), (b"x-request-id", request_id.encode())]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        except Exception:
+            log.exception(
+                "request %s: %s %s failed", request_id, scope.get("method"), scope.get("path")
+            )
+            if started:  # the response is half sent: nothing sane to add, close the connection
+                raise
+            body = error_body("internal server error", "internal", request_id)
+            await send_json(send_with_id, 500, body)
+
+
+async def send_json(
+    send: Send, status: int, body: dict[str, Any], headers: dict[str, str] | None = None
+) -> None:
+    """A JSON response straight from ASGI middleware (no Response object there)."""
+    payload = json.dumps(body).encode()
+    raw = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode())]
+    raw += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+    await send({"type": "http.response.start", "status": status, "headers": raw})
+    await send({"type": "http.response.body", "body": payload})

@@ -1,0 +1,94 @@
+"""What changes a session: a chat message, a robot's observation, an answer to a question.
+
+Each runs as one turn in the session manager (one at a time per session, stored in one
+transaction) and answers with the rendered turn.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Body, Response
+
+import inference as inf
+from dialogue.service import schemas, views
+from dialogue.service.deps import IdempotencyDep, ManagerDep, PrincipalDep
+from dialogue.sessions import turns
+from dialogue.sessions.language import Language
+from dialogue.sessions.session import Session
+
+router = APIRouter(prefix="/v1/sessions/{session_id}")
+
+
+@router.post("/messages", response_model=schemas.TurnOut, tags=["chat"])
+async def post_message(
+    session_id: str,
+    body: schemas.MessageIn,
+    manager: ManagerDep,
+    caller: PrincipalDep,
+    idem: IdempotencyDep,
+) -> Response:
+    def apply(s: Session, lang: Language) -> turns.Turn:
+        return turns.chat(s, body.text, lang)
+
+    return views.turn_response(
+        await manager.run(
+            session_id,
+            caller.owner,
+            apply,
+            caller.admin,
+            idem.stored(200) if idem else None,
+            reads_text=True,
+        )
+    )
+
+
+@router.post("/observations", response_model=schemas.TurnOut, tags=["robot"])
+async def post_observation(
+    session_id: str,
+    body: Annotated[schemas.Observation, Body()],
+    manager: ManagerDep,
+    caller: PrincipalDep,
+    idem: IdempotencyDep,
+) -> Response:
+    def apply(s: Session, lang: Language) -> turns.Turn:
+        if isinstance(body, schemas.StateIn):
+            return turns.observe_state(s, body.placements, lang)
+        location = body.location if isinstance(body, schemas.CorrectionIn) else None
+        return turns.observe(s, body.kind, body.object, location, lang)
+
+    return views.turn_response(
+        await manager.run(
+            session_id, caller.owner, apply, caller.admin, idem.stored(200) if idem else None
+        )
+    )
+
+
+@router.post("/answers", response_model=schemas.TurnOut, tags=["robot"])
+async def post_answer(
+    session_id: str,
+    body: schemas.AnswerIn,
+    manager: ManagerDep,
+    caller: PrincipalDep,
+    idem: IdempotencyDep,
+) -> Response:
+    def apply(s: Session, lang: Language) -> turns.Turn:
+        if body.text is not None:
+            return turns.answer_text(s, body.text, lang)
+        value: inf.AnswerValue | None
+        if body.features is not None:
+            value = frozenset(body.features)
+        else:
+            value = body.answer if body.answer is not None else body.location
+        return turns.answer_structured(s, value, lang)
+
+    return views.turn_response(
+        await manager.run(
+            session_id,
+            caller.owner,
+            apply,
+            caller.admin,
+            idem.stored(200) if idem else None,
+            reads_text=body.text is not None,
+        )
+    )
