@@ -30,9 +30,7 @@ def _session(client) -> str:
     return str(r.json()["session"]["id"])
 
 
-def test_a_value_error_from_our_code_is_a_logged_500_with_a_request_id(
-    client, monkeypatch, caplog
-):
+def test_a_value_error_from_our_code_is_a_logged_500_with_a_request_id(client, monkeypatch, caplog):
     sid = _session(client)
 
     def broken(*args, **kwargs):
