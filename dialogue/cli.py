@@ -72,9 +72,11 @@ def _serve(args: argparse.Namespace) -> int:
     if args.database:
         overrides["database_url"] = args.database
     if args.domains:
-        overrides["domains_dir"] = Path(args.domains)
+        overrides["domains"] = [Path(p) for p in args.domains]
     if args.no_model:
         overrides["load_model"] = False
+    if args.trusted_proxy:
+        overrides["trusted_proxies"] = args.trusted_proxy
     settings = Settings(**overrides)
     started = None
     if settings.load_model and settings.model_process:
@@ -85,9 +87,8 @@ def _serve(args: argparse.Namespace) -> int:
     try:
         import functools
 
-        import uvicorn
-
         from dialogue.service.app import create_app, load_language
+        from dialogue.service.server import run
 
         app = create_app(settings, model_loader=functools.partial(load_language, started=started))
         print(
@@ -95,7 +96,7 @@ def _serve(args: argparse.Namespace) -> int:
             f"(database {settings.database_url})",
             flush=True,
         )
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
+        run(app, settings, args.log_level)
     finally:
         if started is not None:
             started.close()
@@ -239,11 +240,23 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="SQLAlchemy URL (default: sqlite:///clarify.db in the working dir)",
     )
-    serve.add_argument("--domains", default=None, help="a folder of extra domain files")
+    serve.add_argument(
+        "--domains",
+        action="append",
+        default=None,
+        help="a domain file, or a folder of them, that requests may name (by file name "
+        "without .json); repeatable",
+    )
     serve.add_argument(
         "--no-model",
         action="store_true",
         help="grounding-only parsing and template questions (no language model)",
+    )
+    serve.add_argument(
+        "--trusted-proxy",
+        action="append",
+        default=None,
+        help="an address whose X-Forwarded-For is believed (repeatable; default: none)",
     )
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=_serve)

@@ -7,6 +7,8 @@ path inside it and what is wrong, so a person editing a domain file can fix it w
 from __future__ import annotations
 
 import json
+import math
+import unicodedata
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -25,6 +27,13 @@ MAX_LOCATIONS = 60
 MAX_OBJECTS = 5_000
 MAX_TREES = 200_000
 MAX_FAMILY_LEAVES = 2_000_000
+# A belief's largest arrays: family leaves x locations, or explicit trees x objects, float64 each
+# (2M cells = 16 MB an array); past this a session's memory and each turn's time grow too large.
+MAX_BELIEF_CELLS = 2_000_000
+# Names, ids, labels and values are short: they are shown, matched against answers and put
+# into model prompts. A description may be longer.
+MAX_NAME_CHARS = 60
+MAX_DESCRIPTION_CHARS = 1_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,6 +262,8 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
     description = top.get("description", "")
     if not isinstance(description, str):
         raise DomainError(source, "description", "must be a string")
+    if description:
+        _text(description, source, "description", MAX_DESCRIPTION_CHARS)
     features = _parse_features(top.get("features"), source)
     locations = _parse_locations(top.get("locations"), source)
     location_ids = {loc.id for loc in locations}
@@ -269,6 +280,7 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
             raise DomainError(source, f"objects[{i}].name", f"duplicate object name {obj.name!r}")
         seen.add(obj.name)
     hypotheses = _parse_hypotheses(top.get("hypotheses"), features, location_ids, source)
+    _check_size(hypotheses, features, len(locations), len(objects), source)
     return Domain(name, features, locations, objects, hypotheses, groups, description, source)
 
 
@@ -282,9 +294,10 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
         )
     features = []
     for fname, values in mapping.items():
-        path = f"features.{fname}"
+        path = f"features.{fname[:MAX_NAME_CHARS]}"
         if not fname.strip():
             raise DomainError(source, path, "feature names must be non-empty")
+        _text(fname, source, path, MAX_NAME_CHARS)
         if not isinstance(values, list) or not values:
             raise DomainError(source, path, "must be a non-empty list of value strings")
         if len(values) > MAX_VALUES:
@@ -320,12 +333,13 @@ def _parse_groups(
     mapping = _mapping(raw, source, "location_groups")
     groups = []
     for gname, members in mapping.items():
-        path = f"location_groups.{gname}"
+        path = f"location_groups.{gname[:MAX_NAME_CHARS]}"
+        _text(gname, source, path, MAX_NAME_CHARS)
         if not isinstance(members, list) or not members:
             raise DomainError(source, path, "must be a non-empty list of location ids")
         for i, member in enumerate(members):
             if member not in location_ids:
-                raise DomainError(source, f"{path}[{i}]", f"unknown location {member!r}")
+                raise DomainError(source, f"{path}[{i}]", f"unknown location {_quote(member)}")
         groups.append((gname, tuple(members)))
     return tuple(groups)
 
@@ -341,7 +355,7 @@ def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: st
             raise DomainError(
                 source,
                 f"{path}.features.{key}",
-                f"unknown feature {key!r}; features are {sorted(known)}",
+                f"unknown feature {_quote(key)}; features are {sorted(known)}",
             )
     pairs = []
     for feature in features:
@@ -352,7 +366,7 @@ def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: st
             raise DomainError(
                 source,
                 f"{path}.features.{feature.name}",
-                f"unknown value {value!r}; values are {list(feature.values)}",
+                f"unknown value {_quote(value)}; values are {_some(feature.values)}",
             )
         pairs.append((feature.name, value))
     return DomainObject(name, tuple(pairs))
@@ -368,19 +382,21 @@ def _parse_hypotheses(
             raise DomainError(
                 source,
                 "hypotheses.family",
-                f"unknown family {entry['family']!r}; the one family is 'all-trees'",
+                f"unknown family {_quote(entry['family'])}; the one family is 'all-trees'",
             )
         k = entry.get("max_features", len(features))
         if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= len(features):
             raise DomainError(
                 source,
                 "hypotheses.max_features",
-                f"must be an integer from 1 to {len(features)}, got {k!r}",
+                f"must be an integer from 1 to {len(features)}, got {_quote(k)}",
             )
         prior = entry.get("prior", "uniform")
         if prior not in ("uniform", "simpler-first"):
             raise DomainError(
-                source, "hypotheses.prior", f"must be 'uniform' or 'simpler-first', got {prior!r}"
+                source,
+                "hypotheses.prior",
+                f"must be 'uniform' or 'simpler-first', got {_quote(prior)}",
             )
         return TreeFamily(k, prior)
     _only_keys(entry, {"trees"}, source, "hypotheses")
@@ -402,7 +418,9 @@ def _parse_hypotheses(
         names.add(name)
         prior = tree_entry.get("prior", 1.0)
         if isinstance(prior, bool) or not isinstance(prior, int | float) or not prior > 0:
-            raise DomainError(source, f"{path}.prior", f"must be a positive number, got {prior!r}")
+            raise DomainError(
+                source, f"{path}.prior", f"must be a positive number, got {_quote(prior)}"
+            )
         root = parse_node(
             tree_entry.get("tree"), feature_map, location_ids, source, f"{path}.tree", ()
         )
@@ -422,7 +440,9 @@ def parse_node(
     if isinstance(raw, str):
         if raw not in location_ids:
             raise DomainError(
-                source, path, f"unknown location {raw!r}; locations are {sorted(location_ids)}"
+                source,
+                path,
+                f"unknown location {_quote(raw)}; locations are {sorted(location_ids)}",
             )
         return Leaf(raw)
     entry = _mapping(raw, source, path)
@@ -430,11 +450,13 @@ def parse_node(
     fname = entry.get("feature")
     if not isinstance(fname, str) or fname not in features:
         raise DomainError(
-            source, f"{path}.feature", f"unknown feature {fname!r}; features are {sorted(features)}"
+            source,
+            f"{path}.feature",
+            f"unknown feature {_quote(fname)}; features are {sorted(features)}",
         )
     if fname in above:
         raise DomainError(
-            source, f"{path}.feature", f"feature {fname!r} is already tested above this node"
+            source, f"{path}.feature", f"feature {_quote(fname)} is already tested above this node"
         )
     if "default" not in entry:
         raise DomainError(source, path, "a split needs a 'default' node")
@@ -445,7 +467,8 @@ def parse_node(
             raise DomainError(
                 source,
                 f"{path}.branches.{value}",
-                f"unknown value {value!r} of {fname!r}; values are {list(features[fname].values)}",
+                f"unknown value {_quote(value)} of {_quote(fname)}; "
+                f"values are {_some(features[fname].values)}",
             )
         branches.append(
             (
@@ -508,14 +531,79 @@ def _mapping(raw: Any, source: str, path: str) -> dict[str, Any]:
         raise DomainError(source, path, f"must be an object, got {type(raw).__name__}")
     for key in raw:
         if not isinstance(key, str):
-            raise DomainError(source, path, f"keys must be strings, got {key!r}")
+            raise DomainError(source, path, f"keys must be strings, got {_quote(key)}")
     return raw
 
 
 def _string(raw: Any, source: str, path: str) -> str:
     if not isinstance(raw, str) or not raw.strip():
-        raise DomainError(source, path, f"must be a non-empty string, got {raw!r}")
+        raise DomainError(source, path, f"must be a non-empty string, got {_quote(raw)}")
+    return _text(raw, source, path, MAX_NAME_CHARS)
+
+
+def _text(raw: str, source: str, path: str, limit: int) -> str:
+    """Short, printable text: no control characters or lone surrogates (they cannot be stored
+    or encoded), and no chat-template markers (the text goes into model prompts)."""
+    if len(raw) > limit:
+        raise DomainError(source, path, f"at most {limit} characters, got {len(raw)}")
+    for ch in raw:
+        if unicodedata.category(ch) in ("Cc", "Cs") and ch not in "\t\n":
+            raise DomainError(source, path, f"must not contain the character U+{ord(ch):04X}")
+    if "<|" in raw or "|>" in raw:
+        raise DomainError(source, path, "must not contain '<|' or '|>'")
     return raw
+
+
+def _quote(raw: Any, limit: int = 40) -> str:
+    """A value quoted in an error message, cut short (it may be a whole document)."""
+    text = repr(raw)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _some(items: Sequence[str], limit: int = 10) -> str:
+    """A list quoted in an error message, its first `limit` items."""
+    shown = ", ".join(repr(x) for x in items[:limit])
+    return f"[{shown}{', ...' if len(items) > limit else ''}]"
+
+
+def _check_size(
+    space: HypothesisSpace,
+    features: tuple[Feature, ...],
+    n_locations: int,
+    n_objects: int,
+    source: str,
+) -> None:
+    """Refuse a hypothesis space whose belief would not fit: too many trees or leaves."""
+    if isinstance(space, TreeFamily):
+        sizes = [len(f.values) for f in features]
+        leaves = sum(
+            math.prod(sizes[i] for i in subset)
+            for k in range(1, space.max_features + 1)
+            for subset in _combinations(len(sizes), k)
+        )
+        if leaves > MAX_FAMILY_LEAVES or leaves * n_locations > MAX_BELIEF_CELLS:
+            raise DomainError(
+                source,
+                "hypotheses",
+                f"the family has {leaves} leaves x {n_locations} locations; at most "
+                f"{MAX_FAMILY_LEAVES} leaves and {MAX_BELIEF_CELLS} leaf-locations are allowed "
+                "(lower max_features, or use fewer values)",
+            )
+        return
+    n_trees = len(space.trees)
+    if n_trees > MAX_TREES or n_trees * n_objects > MAX_BELIEF_CELLS:
+        raise DomainError(
+            source,
+            "hypotheses.trees",
+            f"{n_trees} trees x {n_objects} objects; at most {MAX_TREES} trees and "
+            f"{MAX_BELIEF_CELLS} tree-objects are allowed",
+        )
+
+
+def _combinations(n: int, k: int) -> Iterator[tuple[int, ...]]:
+    from itertools import combinations
+
+    return combinations(range(n), k)
 
 
 def _only_keys(entry: Mapping[str, Any], allowed: set[str], source: str, path: str) -> None:
@@ -524,7 +612,7 @@ def _only_keys(entry: Mapping[str, Any], allowed: set[str], source: str, path: s
             raise DomainError(
                 source,
                 f"{path}.{key}" if path else key,
-                f"unknown key {key!r}; expected one of {sorted(allowed)}",
+                f"unknown key {_quote(key)}; expected one of {sorted(allowed)}",
             )
 
 

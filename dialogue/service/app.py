@@ -13,11 +13,13 @@ import logging
 import threading
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
+import inference as inf
 from dialogue.model.process import ModelProcess
 from dialogue.model.seam import LanguageModel
 from dialogue.service import schemas, views
@@ -25,10 +27,11 @@ from dialogue.service.errors import RequestIdMiddleware, install_error_handlers
 from dialogue.service.guard import GuardMiddleware
 from dialogue.service.routes import ROUTERS
 from dialogue.service.routes.page import STATIC
-from dialogue.service.security import KeyRing, RateLimiter, check_bind
+from dialogue.service.security import ConfigurationError, KeyRing, RateLimiter, check_bind
 from dialogue.service.settings import Settings, get_settings
+from dialogue.service.web import LoopbackHostMiddleware, SecurityHeadersMiddleware
 from dialogue.sessions.language import Language
-from dialogue.sessions.manager import SessionManager
+from dialogue.sessions.manager import DOMAIN_NAME, SessionManager
 from dialogue.store.sql import EventStore
 
 log = logging.getLogger("clarify.service")
@@ -68,6 +71,26 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
         log.exception("loading the language model failed")
 
 
+def served_domains(paths: list[Path]) -> dict[str, inf.Domain]:
+    """The shipped domains and the operator's (files, or folders of `*.json` files), by file
+    name without ".json"; a bad file stops the start-up, naming the file and the problem."""
+    domains = {name: inf.load_domain(name) for name in inf.shipped_domain_names()}
+    files: list[Path] = []
+    for path in paths:
+        files += sorted(path.glob("*.json")) if path.is_dir() else [path]
+    for file in files:
+        name = file.name.removesuffix(".json")
+        if not DOMAIN_NAME.fullmatch(name):
+            raise ConfigurationError(f"domain file {str(file)!r}: the name {name!r} is not a name")
+        if name in domains:
+            raise ConfigurationError(f"domain file {str(file)!r}: {name!r} is served already")
+        try:
+            domains[name] = inf.load_domain(file)
+        except inf.DomainError as exc:
+            raise ConfigurationError(f"domain file {str(file)!r}: {exc.problem}") from exc
+    return domains
+
+
 def create_app(
     settings: Settings | None = None,
     *,
@@ -79,6 +102,7 @@ def create_app(
     config = settings or get_settings()
     keys = KeyRing(*config.key_entries())
     check_bind(config.host, keys)
+    domains = served_domains(config.domains)
     if not keys.enabled:
         log.warning(
             "auth is off: no API keys are configured and the server is bound to %s", config.host
@@ -93,7 +117,7 @@ def create_app(
         app.state.manager = SessionManager(
             store,
             views.render_turn,
-            domains_dir=config.domains_dir,
+            domains=domains,
             cache_size=config.session_cache_size,
             turn_threads=config.turn_threads,
             text_queue=config.text_queue,
@@ -118,22 +142,34 @@ def create_app(
         description="Learn where a person wants things put from their corrections, "
         "and ask when unsure why.",
     )
-    # Middleware added later runs earlier: the request id wraps everything, then the guard.
-    if config.cors_origins:
-        app.add_middleware(
-            CORSMiddleware,
-            allow_origins=config.cors_origins,
-            allow_methods=["GET", "POST", "DELETE"],
-            allow_headers=["Content-Type", "Authorization", "Idempotency-Key"],
-        )
+    # Middleware added later runs earlier. From the outside in: the request id (and the 500
+    # for a bug), the security headers, the Host check (auth off), CORS (so that a preflight
+    # never needs a key), then the guard.
     app.state.in_flight_keys = set()
     app.add_middleware(
         GuardMiddleware,
         keys=keys,  # type: ignore[arg-type]
         limiter=RateLimiter(config.rate_limit_per_second, config.rate_limit_burst),
+        auth_failures=RateLimiter(config.auth_failures_per_second, config.auth_failure_burst),
         max_body=config.max_body_bytes,
         max_in_flight=config.max_in_flight,
+        max_in_flight_per_client=config.per_client_share(keys.enabled),
+        body_timeout_s=config.body_timeout_s,
     )
+    if config.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=config.cors_origins,
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Content-Type", "Authorization", "X-API-Key", "Idempotency-Key"],
+            expose_headers=["Retry-After", "X-Request-ID", "Idempotent-Replayed"],
+        )
+    if not keys.enabled:
+        app.add_middleware(
+            LoopbackHostMiddleware,
+            extra=frozenset(config.allowed_hosts),  # type: ignore[arg-type]
+        )
+    app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(RequestIdMiddleware)
     for router in ROUTERS:
         app.include_router(router)

@@ -29,7 +29,7 @@ from dialogue.sessions.session import (
     SessionError,
     UnavailableError,
 )
-from dialogue.store.sql import SequenceConflict, StoreError
+from dialogue.store.sql import RejectedValueError, SequenceConflict, StoreError
 
 log = logging.getLogger("clarify.service")
 
@@ -38,6 +38,7 @@ REQUEST_ID_HEADER = "X-Request-ID"
 # (type, status, code, headers): the first entry the exception is an instance of applies.
 ERROR_MAP: tuple[tuple[type[Exception], int, str, dict[str, str]], ...] = (
     (SequenceConflict, 409, "conflict", {}),
+    (RejectedValueError, 422, "invalid_value", {}),
     (StoreError, 503, "store_unavailable", {"Retry-After": "1"}),
     (ModelUnavailableError, 503, "model_unavailable", {"Retry-After": "5"}),
     (NotFoundError, 404, "not_found", {}),
@@ -50,7 +51,13 @@ ERROR_MAP: tuple[tuple[type[Exception], int, str, dict[str, str]], ...] = (
 )
 
 
+MAX_DETAIL_CHARS = 500
+
+
 def error_body(detail: str, code: str, request_id: str | None = None) -> dict[str, Any]:
+    """The one error shape; the detail is cut short (it may quote what the client sent)."""
+    if len(detail) > MAX_DETAIL_CHARS:
+        detail = detail[: MAX_DETAIL_CHARS - 3] + "..."
     body: dict[str, Any] = {"detail": detail, "code": code}
     if request_id is not None:
         body["request_id"] = request_id

@@ -3,12 +3,30 @@ may send, responses what it gets back; no internal arrays leak into either)."""
 
 from __future__ import annotations
 
+import unicodedata
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    model_validator,
+)
 
-Text = Annotated[str, StringConstraints(max_length=2000)]
-Name = Annotated[str, StringConstraints(min_length=1, max_length=200)]
+
+def _storable(text: str) -> str:
+    """No control characters (a NUL cannot be stored in PostgreSQL) and no lone surrogates
+    (they cannot be encoded in a response); tabs and newlines are fine."""
+    for ch in text:
+        if unicodedata.category(ch) in ("Cc", "Cs") and ch not in "\t\n\r":
+            raise ValueError(f"must not contain the character U+{ord(ch):04X}")
+    return text
+
+
+Text = Annotated[str, StringConstraints(max_length=2000), AfterValidator(_storable)]
+Name = Annotated[str, StringConstraints(min_length=1, max_length=200), AfterValidator(_storable)]
 
 
 class Strict(BaseModel):

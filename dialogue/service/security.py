@@ -102,6 +102,16 @@ class RateLimiter:
         self._max_clients = max_clients
         self._lock = threading.Lock()
 
+    def wait(self, client: str, now: float | None = None) -> float:
+        """The seconds until `client` could go ahead (0.0: now), taking nothing."""
+        t = time.monotonic() if now is None else now
+        with self._lock:
+            entry = self._buckets.get(client)
+        if entry is None:
+            return 0.0
+        tokens = min(float(self.burst), entry[0] + (t - entry[1]) * self.rate)
+        return 0.0 if tokens >= 1.0 else (1.0 - tokens) / self.rate
+
     def acquire(self, client: str, now: float | None = None) -> float:
         """0.0 when the request may go ahead, else the seconds to wait before retrying."""
         t = time.monotonic() if now is None else now

@@ -17,7 +17,9 @@ class Settings(BaseSettings):
     sqlite_synchronous: str = "NORMAL"
     host: str = "127.0.0.1"
     port: int = 8000
-    domains_dir: Path | None = None
+    # Domain files (or folders of them) a request may name, by file name without ".json";
+    # loaded and checked once at start-up. A request never names a path.
+    domains: list[Path] = []
     load_model: bool = True
     # The model in its own process (start-up beside the service's, GIL and crashes apart).
     model_process: bool = True
@@ -42,6 +44,28 @@ class Settings(BaseSettings):
     # Past this many /v1 requests at once the server answers 503 + Retry-After at once rather
     # than queue: at ~1.5 ms of CPU per structured turn, 64 queued is ~100 ms of waiting.
     max_in_flight: int = Field(default=64, ge=1)
+    # One caller's share of those slots (a key; with auth off there is one caller, the
+    # machine's user). None: a quarter of max_in_flight with keys, all of it without.
+    max_in_flight_per_client: int | None = Field(default=None, ge=1)
+    # A request body slower than this is refused 408 (it holds a connection, never a slot).
+    body_timeout_s: float = Field(default=10.0, gt=0, le=600)
+    # Failed key checks per client address: past the burst, 429 without checking the key.
+    auth_failures_per_second: float = Field(default=1.0, gt=0)
+    auth_failure_burst: int = Field(default=20, ge=1)
+    # With auth off only loopback Host names are served; these names are served too.
+    allowed_hosts: list[str] = []
+    # `clarify serve` only (uvicorn): the request line and headers must arrive within
+    # header_timeout_s and fit in max_header_bytes; at most max_connections at once;
+    # X-Forwarded-For / -Proto are believed only from these proxy addresses.
+    header_timeout_s: float = Field(default=10.0, gt=0, le=600)
+    max_header_bytes: int = Field(default=16_384, ge=1_024, le=1_048_576)
+    max_connections: int = Field(default=1_000, ge=1)
+    trusted_proxies: list[str] = []
+
+    def per_client_share(self, keyed: bool) -> int:
+        if self.max_in_flight_per_client is not None:
+            return self.max_in_flight_per_client
+        return max(1, self.max_in_flight // 4) if keyed else self.max_in_flight
 
     def key_entries(self) -> tuple[list[str], list[str]]:
         def split(text: str) -> list[str]:

@@ -1,6 +1,8 @@
 """Sessions for the service: a cache of replayed sessions, one lock per session, the store.
 
 Messages to one session are applied one at a time and in order (an asyncio lock per session).
+Per-session state exists only for sessions that exist: a request for an unknown id is answered
+404 before any lock or cache entry is made, and a lock lives only while requests hold it.
 A request's model work, rendering and database write run together in one worker thread (one
 hop off the event loop per request, not one per step), so the loop stays free while the model
 works; the model itself is guarded by a bounded semaphore inside `Language`.
@@ -9,12 +11,13 @@ works; the model itself is guarded by a bounded semaphore inside `Language`.
 from __future__ import annotations
 
 import asyncio
+import re
 import threading
 import time
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable
-from pathlib import Path
+from collections.abc import AsyncIterator, Callable, Mapping
+from contextlib import asynccontextmanager
 from typing import Any
 
 import anyio
@@ -37,6 +40,11 @@ TurnFn = Callable[[Session, Language], Turn]
 Render = Callable[[Turn], str]
 Idem = tuple[str, str, int] | None
 
+# What `uuid.uuid4().hex` makes: anything else names no session, and is refused before any
+# lookup (the id is not echoed either: it may be 64 KB).
+SESSION_ID = re.compile(r"[0-9a-f]{32}")
+DOMAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
 
 class NotReadyError(UnavailableError):
     """The language model is still loading."""
@@ -58,7 +66,7 @@ class SessionManager:
         store: EventStore,
         render: Render,
         *,
-        domains_dir: Path | None = None,
+        domains: Mapping[str, inf.Domain] | None = None,
         cache_size: int = 256,
         turn_threads: int = 4,
         text_queue: int = 8,
@@ -70,7 +78,10 @@ class SessionManager:
         and more threads than that only contend (measured: 16 threads served 480-550 turns/s
         where 4 served 640). Requests with free text for the model run on their own threads, at
         most `text_queue` at once (running or waiting for the model); past that they get 503 at
-        once rather than wait many model-seconds in line."""
+        once rather than wait many model-seconds in line.
+
+        `domains` are the domains a request may name (the shipped ones and those the operator
+        listed, loaded once at start-up); `None` means the shipped ones."""
         if turn_threads < 1 or text_queue < 1:
             raise ValueError(
                 f"turn_threads and text_queue must be >= 1, got {turn_threads}, {text_queue}"
@@ -79,11 +90,14 @@ class SessionManager:
         self.render = render
         self._turn_threads = anyio.CapacityLimiter(turn_threads)
         self._text_threads = anyio.CapacityLimiter(text_queue)
-        self.domains_dir = domains_dir
+        self.domains: dict[str, inf.Domain] = dict(domains if domains is not None else {})
+        if domains is None:
+            self.domains = {n: inf.load_domain(n) for n in inf.shipped_domain_names()}
         self.language: Language | None = None
         self._cache: OrderedDict[str, tuple[Session, str | None]] = OrderedDict()
         self._cache_size = cache_size
-        self._locks: dict[str, asyncio.Lock] = {}
+        # session id -> (its lock, how many requests hold or wait for it)
+        self._locks: dict[str, tuple[asyncio.Lock, list[int]]] = {}
         self._cache_lock = threading.Lock()
 
     def require_language(self) -> Language:
@@ -91,21 +105,35 @@ class SessionManager:
             raise NotReadyError()
         return self.language
 
-    def _lock(self, session_id: str) -> asyncio.Lock:
-        lock = self._locks.get(session_id)
-        if lock is None:
-            lock = self._locks[session_id] = asyncio.Lock()
-        return lock
+    @asynccontextmanager
+    async def _locked(self, session_id: str) -> AsyncIterator[None]:
+        """The session's lock, made on first use and dropped when no request holds it."""
+        entry = self._locks.get(session_id)
+        if entry is None:
+            entry = self._locks[session_id] = (asyncio.Lock(), [0])
+        lock, users = entry
+        users[0] += 1
+        try:
+            async with lock:
+                yield
+        finally:
+            users[0] -= 1
+            if users[0] == 0:
+                self._locks.pop(session_id, None)
 
     # ------------------------------------------------------------------ create / read
 
     def resolve_domain(self, spec: str | dict[str, Any]) -> inf.Domain:
+        """An inline domain object, or the name of a domain this server serves; never a path."""
         if isinstance(spec, dict):
             return inf.parse_domain(spec, source="request body")
-        if "/" in spec or spec.endswith(".json"):
-            raise SessionError(f"domain {spec!r}: name a shipped domain or post it inline")
-        dirs = [self.domains_dir] if self.domains_dir else []
-        return inf.load_domain(spec, extra_dirs=dirs)
+        domain = self.domains.get(spec) if DOMAIN_NAME.fullmatch(spec) else None
+        if domain is None:
+            known = ", ".join(sorted(self.domains))
+            raise SessionError(
+                f"domain {_short(spec)}: unknown; name one of {known}, or post a domain inline"
+            )
+        return domain
 
     async def create(
         self,
@@ -135,19 +163,21 @@ class SessionManager:
         return body
 
     async def get(self, session_id: str, owner: str | None, admin: bool = False) -> Session:
+        if not SESSION_ID.fullmatch(session_id):
+            raise NotFoundError(f"no session {_short(session_id)}")
         cached = self._cached(session_id)
         if cached is not None:
             session, session_owner = cached
         else:
             row = await anyio.to_thread.run_sync(self.store.session, session_id)
             if row is None:
-                raise NotFoundError(f"no session {session_id!r}")
+                raise NotFoundError(f"no session {_short(session_id)}")
             events = await anyio.to_thread.run_sync(self.store.events, session_id)
             session = await anyio.to_thread.run_sync(Session.replay, session_id, events)
             session_owner = row.owner
             self._remember(session, session_owner)
         if not admin and session_owner != owner:
-            raise NotFoundError(f"no session {session_id!r}")
+            raise NotFoundError(f"no session {_short(session_id)}")
         return session
 
     async def events(self, session_id: str, owner: str | None, admin: bool = False) -> list[Event]:
@@ -155,7 +185,8 @@ class SessionManager:
         return await anyio.to_thread.run_sync(self.store.events, session_id)
 
     async def delete(self, session_id: str, owner: str | None, admin: bool = False) -> None:
-        async with self._lock(session_id):
+        await self.get(session_id, owner, admin)  # 404 before any lock is made
+        async with self._locked(session_id):
             await self.get(session_id, owner, admin)
             await anyio.to_thread.run_sync(self.store.delete, session_id)
             with self._cache_lock:
@@ -180,7 +211,8 @@ class SessionManager:
         threads = self._text_threads if reads_text else self._turn_threads
         if reads_text and threads.available_tokens == 0:
             raise BusyError()
-        async with self._lock(session_id):
+        await self.get(session_id, owner, admin)  # 404 before any lock is made
+        async with self._locked(session_id):
             session = await self.get(session_id, owner, admin)
 
             def work() -> tuple[Turn, str]:
@@ -219,10 +251,7 @@ class SessionManager:
             self._cache[session.id] = (session, owner)
             self._cache.move_to_end(session.id)
             while len(self._cache) > self._cache_size:
-                old, _ = self._cache.popitem(last=False)
-                lock = self._locks.get(old)
-                if lock is not None and not lock.locked():
-                    self._locks.pop(old, None)
+                self._cache.popitem(last=False)
 
 
 def _stored(idem: Idem, body: str) -> tuple[str, str, int, str] | None:
@@ -230,3 +259,8 @@ def _stored(idem: Idem, body: str) -> tuple[str, str, int, str] | None:
         return None
     key, request_hash, status = idem
     return key, request_hash, status, body
+
+
+def _short(text: str, limit: int = 40) -> str:
+    """A client's string quoted in an error, cut to `limit` characters."""
+    return repr(text if len(text) <= limit else text[:limit] + "...")

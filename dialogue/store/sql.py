@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -36,7 +37,7 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.engine import Connection, Engine, make_url
-from sqlalchemy.exc import IntegrityError, SQLAlchemyError
+from sqlalchemy.exc import DataError, IntegrityError, SQLAlchemyError
 
 from dialogue._errors import DialogueError
 from dialogue.sessions.session import Event
@@ -82,12 +83,28 @@ _LAST_SEQ = select(func.max(events.c.seq)).where(events.c.session_id == bindpara
 _INSERT_EVENT = insert(events)
 
 
+log = logging.getLogger("clarify.store")
+
+
 class StoreError(DialogueError):
-    """The database failed or refused a write."""
+    """The database failed or refused a write. The message is short and names no SQL, no bound
+    values and no driver text: those go to the log only."""
 
 
 class SequenceConflict(StoreError):
     """Another writer appended to the session first (the caller's state is stale)."""
+
+
+class RejectedValueError(StoreError):
+    """The database refused a value (too long, a NUL byte): sending it again cannot succeed."""
+
+
+def _failed(what: str, exc: SQLAlchemyError) -> StoreError:
+    """The error to raise for a failed statement; the driver's full text is logged, not kept."""
+    log.warning("%s failed: %s", what, exc.__class__.__name__, exc_info=exc)
+    if isinstance(exc, DataError):
+        return RejectedValueError(f"{what}: the database refused a value")
+    return StoreError(f"{what}: the database failed; try again")
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,7 +132,8 @@ class EventStore:
         try:
             self.engine: Engine = create_engine(url, future=True, **_pool_options(url))
         except (SQLAlchemyError, ValueError, TypeError) as exc:
-            raise StoreError(f"cannot open database {url!r}: {exc}") from exc
+            # start-up, for the operator: the URL (its password hidden) and the reason
+            raise StoreError(f"cannot open database {_safe_url(url)}: {exc}") from exc
         sqlite = self.engine.dialect.name == "sqlite"
         self._writer_lock = threading.Lock() if sqlite else None
         self._writer: Connection | None = None
@@ -124,7 +142,7 @@ class EventStore:
         try:
             metadata.create_all(self.engine)
         except SQLAlchemyError as exc:
-            raise StoreError(f"cannot create tables in {url!r}: {exc}") from exc
+            raise StoreError(f"cannot create tables in {_safe_url(url)}: {exc}") from exc
 
     def close(self) -> None:
         if self._writer_lock is not None:
@@ -178,7 +196,7 @@ class EventStore:
                 self._insert_events(conn, session_id, new_events, now)
                 self._remember(conn, idem, now)
         except SQLAlchemyError as exc:
-            raise StoreError(f"cannot create session: {exc}") from exc
+            raise _failed("creating the session", exc) from exc
 
     def append(
         self,
@@ -199,17 +217,20 @@ class EventStore:
                 self._insert_events(conn, session_id, new_events, now)
                 self._remember(conn, idem, now)
         except IntegrityError as exc:
-            raise SequenceConflict(f"concurrent write to session {session_id}") from exc
+            raise SequenceConflict("the session changed meanwhile; send the request again") from exc
         except SQLAlchemyError as exc:
-            raise StoreError(f"cannot append events: {exc}") from exc
+            raise _failed("appending events", exc) from exc
 
     def delete(self, session_id: str) -> bool:
-        with self._writing() as conn:
-            result = conn.execute(
-                update(sessions)
-                .where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
-                .values(deleted_at=time.time())
-            )
+        try:
+            with self._writing() as conn:
+                result = conn.execute(
+                    update(sessions)
+                    .where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
+                    .values(deleted_at=time.time())
+                )
+        except SQLAlchemyError as exc:
+            raise _failed("deleting the session", exc) from exc
         return bool(result.rowcount)
 
     @staticmethod
@@ -244,8 +265,16 @@ class EventStore:
 
     # -------------------------------------------------------------- reads
 
+    @contextlib.contextmanager
+    def _reading(self, what: str) -> Iterator[Connection]:
+        try:
+            with self.engine.connect() as conn:
+                yield conn
+        except SQLAlchemyError as exc:
+            raise _failed(what, exc) from exc
+
     def session(self, session_id: str) -> SessionRow | None:
-        with self.engine.connect() as conn:
+        with self._reading("reading the session") as conn:
             row = conn.execute(
                 select(sessions).where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
             ).first()
@@ -276,12 +305,12 @@ class EventStore:
             query = query.where(
                 sessions.c.owner.is_(None) if owner is None else sessions.c.owner == owner
             )
-        with self.engine.connect() as conn:
+        with self._reading("listing sessions") as conn:
             rows = conn.execute(query).all()
         return [SessionRow(r.id, r.owner, r.domain, r.created_at, int(r.n)) for r in rows]
 
     def events(self, session_id: str) -> list[Event]:
-        with self.engine.connect() as conn:
+        with self._reading("reading events") as conn:
             rows = conn.execute(
                 select(events).where(events.c.session_id == session_id).order_by(events.c.seq)
             ).all()
@@ -291,7 +320,7 @@ class EventStore:
         ]
 
     def stored_response(self, key: str) -> StoredResponse | None:
-        with self.engine.connect() as conn:
+        with self._reading("reading a stored response") as conn:
             row = conn.execute(select(idempotency).where(idempotency.c.key == key)).first()
         return None if row is None else StoredResponse(row.request_hash, row.status, row.response)
 
@@ -302,6 +331,13 @@ class EventStore:
                 self._remember(conn, (key, request_hash, status, body), time.time())
         except IntegrityError:
             pass
+
+
+def _safe_url(url: str) -> str:
+    try:
+        return repr(make_url(url).render_as_string(hide_password=True))
+    except (SQLAlchemyError, ValueError):
+        return "(unparsable URL)"
 
 
 def _pool_options(url: str) -> dict[str, Any]:

@@ -167,7 +167,7 @@ def test_the_service_answers_503_while_a_hung_model_is_replaced(tmp_path):
     config = Settings(database_url=f"sqlite:///{tmp_path / 'p.db'}", load_model=False)
     app = create_app(config, language=Language(process, phrase_with_model=False))
     try:
-        with TestClient(app) as client:
+        with TestClient(app, base_url="http://127.0.0.1") as client:
             created = client.post("/v1/sessions", json={"domain": "dishwasher"})
             sid = created.json()["session"]["id"]
             # No grounded evidence in the text, so the parser asks the (hung) model.

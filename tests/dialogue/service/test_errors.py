@@ -20,7 +20,7 @@ from dialogue.sessions.language import Language
 @pytest.fixture
 def client(tmp_path):
     config = Settings(database_url=f"sqlite:///{tmp_path / 'e.db'}", load_model=False)
-    with TestClient(create_app(config, language=Language(None))) as c:
+    with TestClient(create_app(config, language=Language(None)), base_url="http://127.0.0.1") as c:
         yield c
 
 

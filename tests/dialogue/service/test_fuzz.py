@@ -22,6 +22,7 @@ app = create_app(
         load_model=False,
         rate_limit_per_second=1e6,
         rate_limit_burst=10**6,
+        allowed_hosts=["testserver"],  # the Host name schemathesis sends
     ),
     language=Language(None),
 )
@@ -31,7 +32,7 @@ schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 @pytest.fixture(scope="module", autouse=True)
 def lifespan():
     # Runs the app's lifespan (store, manager) once; schemathesis then calls the same app.
-    with TestClient(app):
+    with TestClient(app, base_url="http://127.0.0.1"):
         yield
 
 

@@ -51,7 +51,7 @@ def _app(tmp_path: Any, model: HeldModel, **extra: Any) -> Any:
 async def _with_client(app: Any, body: Any) -> Any:
     async with app.router.lifespan_context(app):
         transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
+        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as client:
             return await body(client)
 
 

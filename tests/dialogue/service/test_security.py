@@ -27,7 +27,9 @@ def keyed(tmp_path):
         admin_keys=f"root={hash_key(KEYS['root'])}",
         host="0.0.0.0",
     )
-    with TestClient(create_app(config, language=Language(None))) as client:
+    with TestClient(
+        create_app(config, language=Language(None)), base_url="http://127.0.0.1"
+    ) as client:
         yield client
 
 
@@ -81,7 +83,9 @@ def test_refuses_public_bind_without_keys(tmp_path):
 
 def test_rate_limit_answers_429_with_retry_after(tmp_path):
     config = settings(tmp_path, rate_limit_per_second=1.0, rate_limit_burst=3)
-    with TestClient(create_app(config, language=Language(None))) as client:
+    with TestClient(
+        create_app(config, language=Language(None)), base_url="http://127.0.0.1"
+    ) as client:
         codes = [client.get("/v1/sessions").status_code for _ in range(5)]
         assert codes[:3] == [200, 200, 200] and codes[3:] == [429, 429]
         r = client.get("/v1/sessions")
@@ -99,7 +103,9 @@ def test_token_bucket_refills():
 
 def test_body_and_text_limits(tmp_path):
     config = settings(tmp_path, max_body_bytes=4_000)
-    with TestClient(create_app(config, language=Language(None))) as client:
+    with TestClient(
+        create_app(config, language=Language(None)), base_url="http://127.0.0.1"
+    ) as client:
         sid = client.post("/v1/sessions", json={"domain": "dishwasher"}).json()["session"]["id"]
         big = json.dumps({"text": "a" * 5_000})
         r = client.post(
@@ -116,7 +122,9 @@ def test_body_and_text_limits(tmp_path):
 
 def test_cors_allows_only_listed_origins(tmp_path):
     config = settings(tmp_path, cors_origins=["https://robot.example"])
-    with TestClient(create_app(config, language=Language(None))) as client:
+    with TestClient(
+        create_app(config, language=Language(None)), base_url="http://127.0.0.1"
+    ) as client:
         ok = client.options(
             "/v1/sessions",
             headers={"Origin": "https://robot.example", "Access-Control-Request-Method": "POST"},
@@ -132,7 +140,9 @@ def test_cors_allows_only_listed_origins(tmp_path):
 class TestIdempotency:
     @pytest.fixture
     def client(self, tmp_path):
-        with TestClient(create_app(settings(tmp_path), language=Language(None))) as c:
+        with TestClient(
+            create_app(settings(tmp_path), language=Language(None)), base_url="http://127.0.0.1"
+        ) as c:
             yield c
 
     def test_same_key_same_body_replays(self, client):

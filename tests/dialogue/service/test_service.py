@@ -17,7 +17,7 @@ def make_client(db_url: str, language: Language | None = None) -> TestClient:
     app = create_app(
         Settings(database_url=db_url, load_model=False), language=language or Language(None)
     )
-    return TestClient(app)
+    return TestClient(app, base_url="http://127.0.0.1")
 
 
 @pytest.fixture
@@ -226,7 +226,7 @@ def test_delete(client):
 
 def test_not_ready_until_the_model_loads(db_url):
     app = create_app(Settings(database_url=db_url), model_loader=lambda app, s: None)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         assert c.get("/health").json() == {"status": "ok"}
         r = c.get("/ready")
         assert r.status_code == 503 and r.json() == {"model": False, "database": True}

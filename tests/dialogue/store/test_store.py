@@ -172,7 +172,7 @@ def test_the_service_replays_a_session_kept_in_postgresql(url):
     def app():  # type: ignore[no-untyped-def]
         return create_app(Settings(database_url=url, load_model=False), language=Language(None))
 
-    with TestClient(app()) as client:
+    with TestClient(app(), base_url="http://127.0.0.1") as client:
         sid = client.post("/v1/sessions", json={"domain": "dishwasher"}).json()["session"]["id"]
         proposal = client.get(f"/v1/sessions/{sid}/proposal").json()
         body = {"kind": "correction", "object": proposal["object"], "location": "Q4"}
@@ -182,7 +182,7 @@ def test_the_service_replays_a_session_kept_in_postgresql(url):
         assert r.status_code == 200
         before = client.get(f"/v1/sessions/{sid}/belief").json()
         events = client.get(f"/v1/sessions/{sid}/events").json()
-    with TestClient(app()) as client:
+    with TestClient(app(), base_url="http://127.0.0.1") as client:
         assert client.get(f"/v1/sessions/{sid}/belief").json() == before
         assert client.get(f"/v1/sessions/{sid}/events").json() == events
 

@@ -1,0 +1,79 @@
+"""Running the app under uvicorn with the limits a public server needs.
+
+- h11 (not httptools, which has no header limit): the request line and headers together fit
+  in `max_header_bytes`, which also bounds their count;
+- the request line and headers must arrive within `header_timeout_s` (uvicorn times out only
+  idle keep-alive connections): a client that trickles headers is cut off;
+- at most `max_connections` connections at once;
+- X-Forwarded-For and -Proto are believed only from `trusted_proxies`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import h11
+import uvicorn
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+from dialogue.service.settings import Settings
+
+
+class HeaderTimeoutH11Protocol(H11Protocol):
+    """h11 with a deadline for each request's line and headers."""
+
+    header_timeout_s: float = 10.0
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        self._header_timer: asyncio.TimerHandle | None = None
+        super().connection_made(transport)
+        self._arm_header_timer()  # a connection that sends nothing at all is cut off too
+
+    def data_received(self, data: bytes) -> None:
+        if self.conn.their_state is h11.IDLE:  # this data begins or continues a request head
+            self._arm_header_timer()
+        super().data_received(data)
+        if self.conn.their_state is not h11.IDLE:
+            self._cancel_header_timer()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._cancel_header_timer()
+        super().connection_lost(exc)
+
+    def _arm_header_timer(self) -> None:
+        if self._header_timer is None:
+            self._header_timer = self.loop.call_later(self.header_timeout_s, self._header_timeout)
+
+    def _cancel_header_timer(self) -> None:
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+
+    def _header_timeout(self) -> None:
+        self._header_timer = None
+        if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
+            self.transport.close()
+
+
+def uvicorn_options(settings: Settings) -> dict[str, Any]:
+    protocol = type(
+        "ClarifyH11Protocol",
+        (HeaderTimeoutH11Protocol,),
+        {"header_timeout_s": settings.header_timeout_s},
+    )
+    trusted = settings.trusted_proxies
+    return {
+        "host": settings.host,
+        "port": settings.port,
+        "http": protocol,
+        "h11_max_incomplete_event_size": settings.max_header_bytes,
+        "limit_concurrency": settings.max_connections,
+        "proxy_headers": bool(trusted),
+        "forwarded_allow_ips": ",".join(trusted) if trusted else "",
+        "server_header": False,
+    }
+
+
+def run(app: Any, settings: Settings, log_level: str) -> None:
+    uvicorn.run(app, log_level=log_level, **uvicorn_options(settings))
