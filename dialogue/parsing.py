@@ -35,6 +35,8 @@ from itertools import combinations
 from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict, model_validator
+from rapidfuzz import process
+from rapidfuzz.distance import OSA
 
 from dialogue import lexicon as lx
 from dialogue._errors import DialogueError
@@ -422,24 +424,14 @@ def normalise(text: str) -> list[str]:
     return out
 
 
+@lru_cache(maxsize=16_384)  # phrase tables are rebuilt per object from the same domain strings
 def _phrase(text: str) -> tuple[str, ...]:
     return tuple(normalise(text))
 
 
 def _osa(a: str, b: str) -> int:
-    """Optimal string alignment distance (edits plus adjacent transpositions)."""
-    la, lb = len(a), len(b)
-    prev2: list[int] = []
-    prev = list(range(lb + 1))
-    for i in range(1, la + 1):
-        cur = [i] + [0] * lb
-        for j in range(1, lb + 1):
-            cost = 0 if a[i - 1] == b[j - 1] else 1
-            cur[j] = min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + cost)
-            if i > 1 and j > 1 and a[i - 1] == b[j - 2] and a[i - 2] == b[j - 1]:
-                cur[j] = min(cur[j], prev2[j - 2] + 1)
-        prev2, prev = prev, cur
-    return prev[lb]
+    """Optimal string alignment distance (edits plus adjacent transpositions), in C."""
+    return int(OSA.distance(a, b))
 
 
 def _close(token: str, word: str) -> bool:
@@ -539,14 +531,20 @@ class _Table:
         return _correct_cached(token, tuple(self.fuzzy_words))
 
 
+# Words within two edits that the exact rule (`_close`) judges, nearest first: a crafted
+# vocabulary of hundreds of near-identical words then costs a C scan, not seconds of Python.
+_FUZZY_CANDIDATES = 4
+
+
 @lru_cache(maxsize=4096)
 def _correct_cached(token: str, vocabulary: tuple[str, ...]) -> str:
+    near = process.extract(
+        token, vocabulary, scorer=OSA.distance, score_cutoff=2, limit=_FUZZY_CANDIDATES
+    )
     best, best_d = token, 99
-    for word in vocabulary:
-        if abs(len(word) - len(token)) <= 2 and _close(token, word):
-            d = _osa(token, word)
-            if d < best_d:
-                best, best_d = word, d
+    for word, d, _ in sorted(near, key=lambda hit: hit[2]):  # vocabulary order, as before
+        if abs(len(word) - len(token)) <= 2 and _close(token, word) and d < best_d:
+            best, best_d = word, int(d)
     return best
 
 

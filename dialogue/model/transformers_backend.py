@@ -41,6 +41,9 @@ logger = logging.getLogger(__name__)
 
 Dtype = Literal["bfloat16", "float32"]
 PREFIX_CACHE_SIZE = 8
+# The prompt's forward pass runs before any time check, so its length is the budget for it:
+# every prompt the service builds from a domain within its limits fits in far fewer tokens.
+MAX_PROMPT_TOKENS = 2_048
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,7 +91,7 @@ class TransformersModel:
             return []
         with self._lock, torch.inference_mode():
             state = self._prefix_state(prefix)
-            prompt_ids = self.encode(prompt)
+            prompt_ids = _within_budget(self.encode(prompt))
             encoded = [self.encode(prompt + c) for c in continuations]
             seams = [_common_prefix_len(prompt_ids, ids) for ids in encoded]
             # The prompt tokens every row shares; its last token heads each row (see module doc).
@@ -176,7 +179,7 @@ class TransformersModel:
         deadline = time.perf_counter() + time_budget_s
         with self._lock, torch.inference_mode():
             state = self._prefix_state(prefix)
-            ids = [*state.last_token, *self.encode(prompt)]
+            ids = [*state.last_token, *_within_budget(self.encode(prompt))]
             if not ids:
                 raise ModelError("prefix and prompt are both empty: nothing to condition on")
             cache, last_hidden = self._run_on_prefix(state, ids)
@@ -409,3 +412,9 @@ def _load(
     name = f"SmolLM2-135M-Instruct ({'int8' if quantize else dtype})"
     logger.info("loaded %s from %s", name, directory)
     return TransformersModel(model, tokenizer, name=name)
+
+
+def _within_budget(ids: list[int]) -> list[int]:
+    if len(ids) > MAX_PROMPT_TOKENS:
+        raise ModelError(f"a prompt of {len(ids)} tokens is over the budget of {MAX_PROMPT_TOKENS}")
+    return ids

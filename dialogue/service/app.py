@@ -29,7 +29,11 @@ from dialogue.service.routes import ROUTERS
 from dialogue.service.routes.page import STATIC
 from dialogue.service.security import ConfigurationError, KeyRing, RateLimiter, check_bind
 from dialogue.service.settings import Settings, get_settings
-from dialogue.service.web import LoopbackHostMiddleware, SecurityHeadersMiddleware
+from dialogue.service.web import (
+    HeaderLimitMiddleware,
+    LoopbackHostMiddleware,
+    SecurityHeadersMiddleware,
+)
 from dialogue.sessions.language import Language
 from dialogue.sessions.manager import DOMAIN_NAME, SessionManager
 from dialogue.store.sql import EventStore
@@ -119,6 +123,7 @@ def create_app(
             views.render_turn,
             domains=domains,
             cache_size=config.session_cache_size,
+            cache_cells=config.session_cache_cells,
             turn_threads=config.turn_threads,
             text_queue=config.text_queue,
         )
@@ -143,8 +148,8 @@ def create_app(
         "and ask when unsure why.",
     )
     # Middleware added later runs earlier. From the outside in: the request id (and the 500
-    # for a bug), the security headers, the Host check (auth off), CORS (so that a preflight
-    # never needs a key), then the guard.
+    # for a bug), the security headers, the head size, the Host check (auth off), CORS (so
+    # that a preflight never needs a key), then the guard.
     app.state.in_flight_keys = set()
     app.add_middleware(
         GuardMiddleware,
@@ -169,6 +174,11 @@ def create_app(
             LoopbackHostMiddleware,
             extra=frozenset(config.allowed_hosts),  # type: ignore[arg-type]
         )
+    app.add_middleware(
+        HeaderLimitMiddleware,
+        max_bytes=config.max_header_bytes,  # type: ignore[arg-type]
+        max_count=config.max_headers,  # type: ignore[arg-type]
+    )
     app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(RequestIdMiddleware)
     for router in ROUTERS:

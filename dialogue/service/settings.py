@@ -33,6 +33,8 @@ class Settings(BaseSettings):
     # How long a question's wording may wait for a busy model before the template is used.
     phrase_wait_s: float = Field(default=1.0, ge=0, le=60)
     session_cache_size: int = Field(default=256, ge=1)
+    # and at most this many belief cells in all (about 32 bytes each: 32M is about 1 GB)
+    session_cache_cells: int = Field(default=32_000_000, ge=1)
     max_body_bytes: int = Field(default=1_000_000, ge=1_000)
     cors_origins: list[str] = []
     # "name=sha256hex,name2=sha256hex" (see `clarify hash-key`); empty means auth off, which is
@@ -54,11 +56,12 @@ class Settings(BaseSettings):
     auth_failure_burst: int = Field(default=20, ge=1)
     # With auth off only loopback Host names are served; these names are served too.
     allowed_hosts: list[str] = []
-    # `clarify serve` only (uvicorn): the request line and headers must arrive within
-    # header_timeout_s and fit in max_header_bytes; at most max_connections at once;
+    # The request line and headers must fit in max_header_bytes and max_headers (431), and,
+    # under `clarify serve`, arrive within header_timeout_s; at most max_connections at once;
     # X-Forwarded-For / -Proto are believed only from these proxy addresses.
     header_timeout_s: float = Field(default=10.0, gt=0, le=600)
     max_header_bytes: int = Field(default=16_384, ge=1_024, le=1_048_576)
+    max_headers: int = Field(default=100, ge=10, le=10_000)
     max_connections: int = Field(default=1_000, ge=1)
     trusted_proxies: list[str] = []
 

@@ -1,4 +1,5 @@
-"""The web layer's own rules: which Host names are served, and the hardening headers.
+"""The web layer's own rules: which Host names are served, how big a request head may be, and
+the hardening headers.
 
 - With auth off the server is for this machine only, so only loopback Host values are served:
   a web page elsewhere cannot drive it through DNS rebinding (its requests carry its own name);
@@ -78,4 +79,32 @@ class LoopbackHostMiddleware:
                 ),
             )
             return
+        await self.app(scope, receive, send)
+
+
+class HeaderLimitMiddleware:
+    """A request head over `max_bytes` or `max_count` headers is 431. The server (h11) refuses
+    a head that arrives in several reads past the same size; this catches one read's worth."""
+
+    def __init__(self, app: ASGIApp, *, max_bytes: int, max_count: int = 100) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+        self.max_count = max_count
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            headers = scope.get("headers", [])
+            size = len(scope.get("raw_path") or b"") + len(scope.get("query_string") or b"")
+            size += sum(len(k) + len(v) + 4 for k, v in headers)
+            if len(headers) > self.max_count or size > self.max_bytes:
+                await send_json(
+                    send,
+                    431,
+                    error_body(
+                        f"request headers over {self.max_bytes} bytes or {self.max_count} headers",
+                        "headers_too_large",
+                    ),
+                    {"Connection": "close"},
+                )
+                return
         await self.app(scope, receive, send)

@@ -68,6 +68,7 @@ class SessionManager:
         *,
         domains: Mapping[str, inf.Domain] | None = None,
         cache_size: int = 256,
+        cache_cells: int = 32_000_000,
         turn_threads: int = 4,
         text_queue: int = 8,
     ) -> None:
@@ -96,6 +97,10 @@ class SessionManager:
         self.language: Language | None = None
         self._cache: OrderedDict[str, tuple[Session, str | None]] = OrderedDict()
         self._cache_size = cache_size
+        # The cache is bounded by the sessions' belief sizes too (about 32 bytes a cell,
+        # measured): a few sessions on the largest domains must not hold gigabytes.
+        self._cache_cells = cache_cells
+        self._cells: dict[str, int] = {}
         # session id -> (its lock, how many requests hold or wait for it)
         self._locks: dict[str, tuple[asyncio.Lock, list[int]]] = {}
         self._cache_lock = threading.Lock()
@@ -189,8 +194,7 @@ class SessionManager:
         async with self._locked(session_id):
             await self.get(session_id, owner, admin)
             await anyio.to_thread.run_sync(self.store.delete, session_id)
-            with self._cache_lock:
-                self._cache.pop(session_id, None)
+            self._forget(session_id)
 
     # ------------------------------------------------------------------ turns
 
@@ -230,8 +234,7 @@ class SessionManager:
             except SequenceConflict:
                 # Another process wrote to this session: forget our copy so the next request
                 # replays the log, and let the client retry.
-                with self._cache_lock:
-                    self._cache.pop(session_id, None)
+                self._forget(session_id)
                 raise
             owner_of = self._cached(session_id)
             self._remember(turn.session, owner_of[1] if owner_of else owner)
@@ -250,8 +253,18 @@ class SessionManager:
         with self._cache_lock:
             self._cache[session.id] = (session, owner)
             self._cache.move_to_end(session.id)
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+            self._cells[session.id] = belief_cells(session)
+            total = sum(self._cells.values())
+            while len(self._cache) > 1 and (
+                len(self._cache) > self._cache_size or total > self._cache_cells
+            ):
+                old, _ = self._cache.popitem(last=False)
+                total -= self._cells.pop(old, 0)
+
+    def _forget(self, session_id: str) -> None:
+        with self._cache_lock:
+            self._cache.pop(session_id, None)
+            self._cells.pop(session_id, None)
 
 
 def _stored(idem: Idem, body: str) -> tuple[str, str, int, str] | None:
@@ -259,6 +272,18 @@ def _stored(idem: Idem, body: str) -> tuple[str, str, int, str] | None:
         return None
     key, request_hash, status = idem
     return key, request_hash, status, body
+
+
+def belief_cells(session: Session) -> int:
+    """The size of the session's largest belief arrays: leaves x locations for a family,
+    trees x objects for explicit trees (what `inference.domain.MAX_BELIEF_CELLS` bounds)."""
+    domain = session.domain
+    space = domain.hypotheses
+    if isinstance(space, inf.TreeFamily):
+        belief = session.belief
+        leaves = getattr(getattr(belief, "structure", None), "total_leaves", 1)
+        return max(1, int(leaves) * len(domain.locations))
+    return max(1, len(space.trees) * len(domain.objects))
 
 
 def _short(text: str, limit: int = 40) -> str:

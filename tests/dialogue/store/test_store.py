@@ -211,3 +211,44 @@ def test_bad_settings_are_named():
         EventStore("sqlite:///x.db", sqlite_synchronous="off")
     with pytest.raises(StoreError, match="cannot open database"):
         EventStore("nosuchdialect://x")
+
+
+def test_a_refused_value_is_a_short_error_without_sql(url):
+    """A value the database refuses (PostgreSQL: a NUL byte, a name over its column) is an
+    error that names no SQL, no bound values and no driver text, and that says it cannot
+    succeed (not a retryable StoreError)."""
+    from dialogue.store.sql import RejectedValueError
+
+    store = EventStore(url)
+    try:
+        for domain in ["dish\x00washer", "d" * 250]:
+            try:
+                store.create(f"s{len(domain)}", "alice-key", domain, [_event(1, "created")])
+            except RejectedValueError as exc:
+                text = str(exc)
+                assert "INSERT" not in text and "alice-key" not in text and "psycopg" not in text
+                assert len(text) < 100
+            else:  # SQLite stores both as they are
+                assert url.startswith("sqlite")
+    finally:
+        store.close()
+
+
+def test_the_service_answers_such_names_with_a_422_before_the_database(url):
+    from fastapi.testclient import TestClient
+
+    import inference as inf
+    from dialogue.service.app import create_app
+    from dialogue.service.settings import Settings
+    from dialogue.sessions.language import Language
+
+    app = create_app(Settings(database_url=url, load_model=False), language=Language(None))
+    with TestClient(app, base_url="http://127.0.0.1") as client:
+        for name in ["dish\x00washer", "d" * 250]:
+            inline = inf.domain_to_json(inf.load_domain("dishwasher"))
+            inline["name"] = name
+            r = client.post("/v1/sessions", json={"domain": inline})
+            assert r.status_code == 422, r.text
+            assert "INSERT" not in r.text and "Retry-After" not in r.headers
+            r = client.post("/v1/sessions", json={"domain": name})
+            assert r.status_code == 422, r.text
