@@ -327,3 +327,13 @@ def test_errors_are_coded_and_short(client):
     sid = client.post("/v1/sessions", json={"domain": "dishwasher"}).json()["session"]["id"]
     r = client.post(f"/v1/sessions/{sid}/answers", json={"answer": "yes"})
     assert r.status_code == 409 and r.json()["code"] == "conflict"
+
+
+def test_a_prompt_over_the_token_budget_is_refused_before_the_model_runs():
+    from dialogue._errors import ModelError
+    from dialogue.model.transformers_backend import MAX_PROMPT_TOKENS, _within_budget
+
+    ids = list(range(MAX_PROMPT_TOKENS))
+    assert _within_budget(ids) is ids
+    with pytest.raises(ModelError, match=f"{MAX_PROMPT_TOKENS + 1} tokens is over the budget"):
+        _within_budget([*ids, 0])
