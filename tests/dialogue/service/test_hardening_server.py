@@ -19,6 +19,9 @@ import pytest
 from dialogue.service.security import hash_key
 from tests.server_process import ServerProcess
 
+# Each test waits out a real timeout or starts a server: kept out of `make fast`.
+pytestmark = pytest.mark.slow
+
 KEYS = {"alice": "alice-secret-key", "bob": "bob-secret-key"}
 BODY_TIMEOUT_S = 3.0
 HEADER_TIMEOUT_S = 2.0
@@ -149,7 +152,6 @@ def test_oversized_headers_are_refused_at_once(server, shape):
         sock.close()
 
 
-@pytest.mark.slow
 def test_memory_stays_flat_under_3000_junk_requests(server):
     assert server.proc is not None
     with httpx.Client(base_url=server.url, timeout=30, headers=_key("bob")) as c:
