@@ -50,7 +50,7 @@ async def get_principal(request: Request) -> Caller:
 PrincipalDep = Annotated[Caller, Depends(get_principal)]
 
 
-class Replay(Exception):  # noqa: N818 - control flow, not an error
+class Replay(Exception):
     """A stored response to send again for a repeated Idempotency-Key."""
 
     def __init__(self, status: int, body: str) -> None:
