@@ -1,0 +1,5 @@
+"""`python -m evals.experiment`."""
+
+from .cli import main
+
+raise SystemExit(main())
