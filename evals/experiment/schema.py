@@ -1,4 +1,12 @@
-"""The config file: pydantic models that validate it, each error naming the key and the value."""
+"""The config file as pydantic models; every error names the key and the bad value.
+
+Each field carries its own check (`_Invalid` says why a value is bad and where below the field),
+so the message reads the same whether pydantic or the grid resolution finds the problem:
+`<file>: <key path>: <what is wrong>, got <value>`. Grids may set their own domains, episodes,
+people, policies, answer forms, objects per episode, question kinds and candidate rule; what a
+grid leaves out comes from the top level (and its errors name the top-level key). A grid names
+people, policies and answer forms defined at the top level, or gives them inline.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +14,18 @@ import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    ValidationError,
+    model_validator,
+)
 
 import inference as inf
 from inference.evidence import UserModel
@@ -15,6 +34,7 @@ from inference.questions import QUESTION_KINDS
 from .config import (
     CANDIDATE_RULES,
     AnswerForm,
+    CandidateRule,
     ConfigError,
     EffortSpec,
     EvidenceMode,
@@ -26,36 +46,463 @@ from .config import (
     PolicySpec,
 )
 
-_Entry = TypeVar("_Entry")
+_T = TypeVar("_T")
 
-TOP_KEYS = {
-    "name",
-    "description",
-    "seed",
-    "episodes",
-    "domains",
-    "objects_per_episode",
-    "hypotheses",
-    "user_model",
-    "people",
-    "policies",
-    "question_kinds",
-    "candidates",
-    "answer_forms",
-    "effort",
-    "grids",
-}
-GRID_KEYS = {
-    "name",
-    "question_kinds",
-    "candidates",
-    "domains",
-    "episodes",
-    "people",
-    "policies",
-    "answer_forms",
-    "objects_per_episode",
-}
+
+class _Invalid(ValueError):
+    """A bad value: what is wrong, the value, and where it sits below the field that checks it
+    ('.key' or '[index]')."""
+
+    def __init__(self, message: str, value: Any, at: str = "") -> None:
+        super().__init__(message)
+        self.message = message
+        self.value = value
+        self.at = at
+
+
+def _message(source: str, path: str, message: str, value: Any) -> ConfigError:
+    return ConfigError(f"{source}: {path.lstrip('.') or '<top>'}: {message}, got {value!r}")
+
+
+def _config_error(exc: ValidationError, source: str, prefix: str = "") -> ConfigError:
+    """The first error pydantic found, in the config's own words and key path."""
+    first = exc.errors()[0]
+    path = prefix + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in first["loc"])
+    error = first.get("ctx", {}).get("error")
+    if isinstance(error, _Invalid):
+        return _message(source, path + error.at, error.message, error.value)
+    # Every field checks its own values, so pydantic's own checks are a fallback only.
+    return _message(source, path, first["msg"], first.get("input"))
+
+
+# ---- checks of one value: each returns the value as the spec stores it, or raises _Invalid
+
+
+def _string(raw: Any) -> str:
+    if not isinstance(raw, str) or not raw.strip():
+        raise _Invalid("must be a non-empty string", raw)
+    return raw
+
+
+def _text(raw: Any) -> str:
+    if not isinstance(raw, str):
+        raise _Invalid("must be a string", raw)
+    return raw
+
+
+def _integer(minimum: int) -> Callable[[Any], int]:
+    def check(raw: Any) -> int:
+        if isinstance(raw, bool) or not isinstance(raw, int) or raw < minimum:
+            raise _Invalid(f"must be an integer >= {minimum}", raw)
+        return int(raw)
+
+    return check
+
+
+def _number(
+    low: float, high: float = math.inf, open_low: bool = False, open_high: str = ""
+) -> Callable[[Any], float]:
+    """A finite number in [low, high] (or (low, high] with open_low); `open_high`, when given,
+    is the message for a value equal to `high`, which it then excludes too."""
+
+    def check(raw: Any) -> float:
+        ok = isinstance(raw, int | float) and not isinstance(raw, bool) and math.isfinite(raw)
+        if ok:
+            ok = (raw > low if open_low else raw >= low) and raw <= high
+        if not ok:
+            bound = f"> {low}" if open_low else f">= {low}"
+            if high != math.inf:
+                bound += f" and <= {high}"
+            raise _Invalid(f"must be a number {bound}", raw)
+        if open_high and raw >= high:
+            raise _Invalid(open_high, float(raw))
+        return float(raw)
+
+    return check
+
+
+def _optional(check: Callable[[Any], _T]) -> Callable[[Any], _T | None]:
+    return lambda raw: None if raw is None else check(raw)
+
+
+def _choice(options: Sequence[str]) -> Callable[[Any], str]:
+    def check(raw: Any) -> str:
+        if raw not in options:
+            raise _Invalid(f"must be one of {list(options)}", raw)
+        return str(raw)
+
+    return check
+
+
+def _list(raw: Any) -> list[Any]:
+    if not isinstance(raw, list):
+        raise _Invalid("must be a list", raw)
+    return list(raw)
+
+
+def _names(options: Callable[[], Sequence[str]], noun: str) -> Callable[[Any], tuple[str, ...]]:
+    """A non-empty list of distinct names, each one of `options()`."""
+
+    def check(raw: Any) -> tuple[str, ...]:
+        items = _list(raw)
+        if not items:
+            raise _Invalid(f"must name at least one {noun}", items)
+        allowed = options()
+        for i, item in enumerate(items):
+            if item not in allowed:
+                raise _Invalid(f"must be one of {list(allowed)}", item, f"[{i}]")
+        if len(set(items)) != len(items):
+            raise _Invalid(f"must not repeat a {noun.split()[-1]}", items)
+        return tuple(str(item) for item in items)
+
+    return check
+
+
+def _non_empty_list(noun: str) -> Callable[[Any], list[Any]]:
+    def check(raw: Any) -> list[Any]:
+        items = _list(raw)
+        if not items:
+            raise _Invalid(f"must hold at least one {noun}", items)
+        return items
+
+    return check
+
+
+def _no_duplicates(names: Sequence[str]) -> None:
+    for i, n in enumerate(names):
+        if names.index(n) != i:
+            raise _Invalid("duplicate name", n, at=f"[{i}]")
+
+
+_Probability = Annotated[float, PlainValidator(_number(0.0, 1.0))]
+_NonNegative = Annotated[float, PlainValidator(_number(0.0))]
+_Name = Annotated[str, PlainValidator(_string)]
+_Domains = Annotated[tuple[str, ...], PlainValidator(_names(inf.shipped_domain_names, "domain"))]
+_Kinds = Annotated[tuple[str, ...], PlainValidator(_names(lambda: QUESTION_KINDS, "question kind"))]
+_Candidates = Annotated[str, PlainValidator(_choice(CANDIDATE_RULES))]
+_Count = Annotated[int, PlainValidator(_integer(1))]
+_ObjectsPerEpisode = Annotated[int | None, PlainValidator(_optional(_integer(1)))]
+_RawEntries = Annotated[tuple[Any, ...], PlainValidator(lambda raw: tuple(_list(raw)))]
+
+
+def _required(default: Any = None) -> Any:
+    """A field whose absence the field's own check reports (a missing name is not a name)."""
+    return Field(default, validate_default=True)
+
+
+# ---- the sections
+
+
+class _Section(BaseModel):
+    """A JSON object with only the keys its model names."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _an_object_with_known_keys(cls, raw: Any) -> Any:
+        if not isinstance(raw, dict) or not all(isinstance(k, str) for k in raw):
+            raise _Invalid("must be an object", raw)
+        allowed = set(cls.model_fields)
+        for key in raw:
+            if key not in allowed:
+                raise _Invalid(f"unknown key; expected one of {sorted(allowed)}", key, f".{key}")
+        cls.check_keys(raw)
+        return raw
+
+    @classmethod
+    def check_keys(cls, raw: dict[str, Any]) -> None:
+        """Rules on which keys go together, checked before any value."""
+
+
+class _UserModelSection(_Section):
+    beta: Annotated[float, PlainValidator(_number(0.0))] = 2.0
+    alpha: Annotated[
+        float,
+        PlainValidator(_number(0.0, 1.0, True, "must lie strictly between 0 and 1")),
+    ] = 0.8
+    epsilon: Annotated[
+        float,
+        PlainValidator(_number(0.0, 0.5, True, "must lie strictly between 0 and 0.5")),
+    ] = 0.1
+    feature_likelihood: Annotated[str, PlainValidator(_choice(("normalized", "paper")))] = (
+        "normalized"
+    )
+
+    def spec(self) -> UserModel:
+        paper = self.feature_likelihood == "paper"
+        return UserModel(self.beta, self.alpha, self.epsilon, "paper" if paper else "normalized")
+
+
+class _HypothesesSection(_Section):
+    explicit_size: Annotated[int, PlainValidator(_integer(2))] = 100
+    family_prior_share: _Probability = 0.5
+    max_depth: Annotated[int, PlainValidator(_integer(1))] = 3
+    split_probability: _Probability = 0.5
+
+    def spec(self) -> HypothesisSpec:
+        return HypothesisSpec(
+            self.explicit_size, self.family_prior_share, self.max_depth, self.split_probability
+        )
+
+
+def _answer_costs(raw: Any) -> tuple[tuple[str, float], ...]:
+    """One cost for every kind, or a cost per kind (all of them)."""
+    if not isinstance(raw, dict):
+        cost = _number(0.0)(raw)
+        return tuple((k, cost) for k in QUESTION_KINDS)
+    for key in raw:
+        if key not in QUESTION_KINDS:
+            allowed = sorted(QUESTION_KINDS)
+            raise _Invalid(f"unknown key; expected one of {allowed}", key, f".{key}")
+    if any(k not in raw for k in QUESTION_KINDS):
+        raise _Invalid(f"must give a cost for every kind {list(QUESTION_KINDS)}", raw)
+    costs = []
+    for k in QUESTION_KINDS:
+        try:
+            costs.append((k, _number(0.0)(raw[k])))
+        except _Invalid as exc:
+            raise _Invalid(exc.message, exc.value, f".{k}") from None
+    return tuple(costs)
+
+
+class _EffortSection(_Section):
+    correction: _NonNegative = 1.0
+    answer: Annotated[tuple[tuple[str, float], ...], PlainValidator(_answer_costs)] = _required(0.5)
+
+    def spec(self) -> EffortSpec:
+        return EffortSpec(self.correction, self.answer)
+
+
+class _PersonSection(_Section):
+    name: _Name = _required()
+    correction_beta: Annotated[float | None, PlainValidator(_optional(_number(0.0)))] = None
+    skip_correction: _Probability = 0.0
+    wrong_answer: _Probability = 0.0
+    dont_know: _Probability = 0.0
+
+    def spec(self) -> PersonSpec:
+        return PersonSpec(
+            self.name, self.correction_beta, self.skip_correction, self.wrong_answer, self.dont_know
+        )
+
+
+class _PolicySection(_Section):
+    name: Annotated[str, PlainValidator(_choice(inf.POLICY_NAMES))] = _required()
+    threshold: _Probability = 0.55
+    cost: _NonNegative = 0.1
+
+    @classmethod
+    def check_keys(cls, raw: dict[str, Any]) -> None:
+        kind = raw.get("name")
+        if kind not in inf.POLICY_NAMES:
+            return  # the name's own check reports it
+        if "threshold" in raw and kind != "entropy":
+            raise _Invalid("only the 'entropy' policy takes a threshold", kind, ".threshold")
+        if "cost" in raw and kind != "eig":
+            raise _Invalid("only the 'eig' policy takes a cost", kind, ".cost")
+
+    def spec(self) -> PolicySpec:
+        return PolicySpec(self.name, self.threshold, self.cost)
+
+
+class _AnswerFormSection(_Section):
+    FREE_TEXT_KEYS: ClassVar[tuple[str, ...]] = ("evidence", "typo_rate", "threads")
+
+    name: _Name = _required()
+    parser: Annotated[str | None, PlainValidator(_optional(_choice(("grounded", "lm"))))] = None
+    evidence: Annotated[str, PlainValidator(_choice(("soft", "top")))] = "soft"
+    typo_rate: _Probability = 0.12
+    threads: _Count = 1
+
+    @classmethod
+    def check_keys(cls, raw: dict[str, Any]) -> None:
+        if raw.get("parser") is None:
+            extra = [k for k in cls.FREE_TEXT_KEYS if k in raw]
+            if extra:
+                raise _Invalid("needs a 'parser' (free-text answers)", extra[0], f".{extra[0]}")
+
+    def spec(self) -> AnswerForm:
+        if self.parser is None:
+            return AnswerForm(self.name)
+        parser: ParserName = "lm" if self.parser == "lm" else "grounded"
+        evidence: EvidenceMode = "top" if self.evidence == "top" else "soft"
+        return AnswerForm(self.name, parser, evidence, self.typo_rate, self.threads)
+
+
+def _unique_entries(name_of: Callable[[Any], str]) -> Callable[[tuple[_T, ...]], tuple[_T, ...]]:
+    def check(entries: tuple[_T, ...]) -> tuple[_T, ...]:
+        _no_duplicates([name_of(e) for e in entries])
+        return entries
+
+    return check
+
+
+# Top-level lists: non-empty, every entry inline, no two with the same name.
+_People = Annotated[
+    tuple[_PersonSection, ...],
+    BeforeValidator(_non_empty_list("person")),
+    AfterValidator(_unique_entries(lambda p: p.name)),
+]
+_Policies = Annotated[
+    tuple[_PolicySection, ...],
+    BeforeValidator(_non_empty_list("policy")),
+    AfterValidator(_unique_entries(lambda p: p.spec().label)),
+]
+_AnswerForms = Annotated[
+    tuple[_AnswerFormSection, ...],
+    BeforeValidator(_non_empty_list("answer form")),
+    AfterValidator(_unique_entries(lambda f: f.name)),
+]
+
+
+class _GridSection(_Section):
+    """One grid; a key it leaves out takes the top level's value."""
+
+    # an explicit null is no name; only a grid that leaves the key out is named grid<i>
+    name: Annotated[str | None, PlainValidator(_string)] = None
+    question_kinds: _Kinds = QUESTION_KINDS
+    candidates: _Candidates = "after-feedback"
+    domains: _Domains = ()
+    episodes: _Count = 1
+    people: _RawEntries = ()
+    policies: _RawEntries = ()
+    answer_forms: _RawEntries = ()
+    objects_per_episode: _ObjectsPerEpisode = None
+
+
+class _ExperimentFile(_Section):
+    name: _Name = "experiment"
+    description: Annotated[str, PlainValidator(_text)] = ""
+    seed: Annotated[int, PlainValidator(_integer(0))] = 0
+    episodes: _Count = 200
+    domains: _Domains = Field(default_factory=inf.shipped_domain_names, validate_default=True)
+    objects_per_episode: _ObjectsPerEpisode = None
+    hypotheses: _HypothesesSection = _required({})
+    user_model: _UserModelSection = _required({})
+    people: _People = _required([{"name": "exact"}])
+    policies: _Policies = Field(
+        default_factory=lambda: [{"name": n} for n in inf.POLICY_NAMES], validate_default=True
+    )
+    question_kinds: _Kinds = QUESTION_KINDS
+    candidates: _Candidates = "after-feedback"
+    answer_forms: _AnswerForms = _required([{"name": "structured"}])
+    effort: _EffortSection = _required({})
+    grids: Annotated[tuple[_GridSection, ...], BeforeValidator(_non_empty_list("grid"))] = (
+        _required([{"name": "main"}])
+    )
+
+
+def _grid_entries(
+    raw: Sequence[Any],
+    path: str,
+    parse: Callable[[Any], _T],
+    name_of: Callable[[_T], str],
+    known: Mapping[str, _T],
+    noun: str,
+    top_key: str,
+    source: str,
+) -> tuple[_T, ...]:
+    """A grid's own list: names of top-level entries, or inline ones; no two with one name."""
+    if not raw:
+        raise _message(source, path, f"must hold at least one {noun}", list(raw))
+    out: list[_T] = []
+    for i, item in enumerate(raw):
+        where = f"{path}[{i}]"
+        if isinstance(item, str):
+            if item not in known:
+                what = noun.split()[-1]
+                raise _message(
+                    source, where, f"names no {what} defined in '{top_key}' ({sorted(known)})", item
+                )
+            out.append(known[item])
+            continue
+        try:
+            out.append(parse(item))
+        except ValidationError as exc:
+            raise _config_error(exc, source, where) from None
+    try:
+        _no_duplicates([name_of(e) for e in out])
+    except _Invalid as exc:
+        raise _message(source, path + exc.at, exc.message, exc.value) from None
+    return tuple(out)
+
+
+def _grid(top: _ExperimentFile, grid: _GridSection, i: int, source: str) -> GridSpec:
+    path = f"grids[{i}]"
+    own = grid.model_fields_set
+
+    def value(key: str) -> Any:
+        return getattr(grid if key in own else top, key)
+
+    def entries(
+        key: str,
+        known: Mapping[str, _T],
+        parse: Callable[[Any], _T],
+        name_of: Callable[[_T], str],
+        noun: str,
+    ) -> tuple[_T, ...]:
+        if key not in own:
+            return tuple(known.values())
+        raw = getattr(grid, key)
+        return _grid_entries(raw, f"{path}.{key}", parse, name_of, known, noun, key, source)
+
+    people = {p.name: p.spec() for p in top.people}
+    policies = {s.label: s for s in (p.spec() for p in top.policies)}
+    forms = {f.name: f.spec() for f in top.answer_forms}
+    candidates: CandidateRule = "all" if value("candidates") == "all" else "after-feedback"
+    return GridSpec(
+        grid.name if grid.name is not None else f"grid{i}",
+        value("domains"),
+        value("episodes"),
+        entries(
+            "people",
+            people,
+            lambda raw: _PersonSection.model_validate(raw).spec(),
+            lambda p: p.name,
+            "person",
+        ),
+        entries(
+            "policies",
+            policies,
+            lambda raw: _PolicySection.model_validate(raw).spec(),
+            lambda p: p.label,
+            "policy",
+        ),
+        entries(
+            "answer_forms",
+            forms,
+            lambda raw: _AnswerFormSection.model_validate(raw).spec(),
+            lambda f: f.name,
+            "answer form",
+        ),
+        value("objects_per_episode"),
+        value("question_kinds"),
+        candidates,
+    )
+
+
+def parse_config(data: Any, source: str = "<memory>") -> ExperimentConfig:
+    """Validate a decoded config; every error names the key and the bad value."""
+    try:
+        top = _ExperimentFile.model_validate(data)
+    except ValidationError as exc:
+        raise _config_error(exc, source) from None
+    grids = [_grid(top, g, i, source) for i, g in enumerate(top.grids)]
+    names = [g.name for g in grids]
+    for i, name in enumerate(names):
+        if names.index(name) != i:
+            raise _message(source, f"grids[{i}].name", "duplicate grid name", name)
+    return ExperimentConfig(
+        top.name,
+        top.description,
+        top.seed,
+        top.user_model.spec(),
+        top.hypotheses.spec(),
+        top.effort.spec(),
+        tuple(grids),
+        source,
+    )
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
@@ -72,321 +519,3 @@ def load_config(path: str | Path) -> ExperimentConfig:
             f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
         ) from exc
     return parse_config(data, source=str(p))
-
-
-def parse_config(data: Any, source: str = "<memory>") -> ExperimentConfig:
-    """Validate a decoded config; every error names the key and the bad value."""
-    v = _Validator(source)
-    top = v.mapping(data, "")
-    v.only_keys(top, TOP_KEYS, "")
-    name = v.string(top.get("name", "experiment"), "name")
-    description = top.get("description", "")
-    if not isinstance(description, str):
-        v.fail("description", "must be a string", description)
-    seed = v.integer(top.get("seed", 0), "seed", minimum=0)
-    model = _parse_user_model(v, top.get("user_model", {}))
-    hypotheses = _parse_hypotheses(v, top.get("hypotheses", {}))
-    effort = _parse_effort(v, top.get("effort", {}))
-    defaults = {
-        "domains": top.get("domains", inf.shipped_domain_names()),
-        "episodes": top.get("episodes", 200),
-        "people": top.get("people", [{"name": "exact"}]),
-        "policies": top.get("policies", [{"name": n} for n in inf.POLICY_NAMES]),
-        "answer_forms": top.get("answer_forms", [{"name": "structured"}]),
-        "objects_per_episode": top.get("objects_per_episode"),
-        "question_kinds": top.get("question_kinds", list(QUESTION_KINDS)),
-        "candidates": top.get("candidates", "after-feedback"),
-    }
-    # Top-level people, policies and answer forms: grids may name them instead of repeating them.
-    people = _parse_people(v, defaults["people"], "people", {})
-    policies = _parse_policies(v, defaults["policies"], "policies", {})
-    forms = _parse_forms(v, defaults["answer_forms"], "answer_forms", {})
-    known_people = {p.name: p for p in people}
-    known_policies = {p.label: p for p in policies}
-    known_forms = {f.name: f for f in forms}
-    grids_raw = v.list(top.get("grids", [{"name": "main"}]), "grids")
-    if not grids_raw:
-        v.fail("grids", "must hold at least one grid", grids_raw)
-    grids = []
-    for i, raw in enumerate(grids_raw):
-        path = f"grids[{i}]"
-        entry = v.mapping(raw, path)
-        v.only_keys(entry, GRID_KEYS, path)
-        merged = {**defaults, **entry}
-        gname = v.string(entry.get("name", f"grid{i}"), f"{path}.name")
-
-        def where(key: str, path: str = path, entry: dict[str, Any] = entry) -> str:
-            """Errors name the grid's key when the grid sets it, else the top-level default."""
-            return f"{path}.{key}" if key in entry else key
-
-        domains = _parse_domains(v, merged["domains"], where("domains"))
-        episodes = v.integer(merged["episodes"], where("episodes"), minimum=1)
-        per = merged["objects_per_episode"]
-        if per is not None:
-            per = v.integer(per, where("objects_per_episode"), minimum=1)
-        grids.append(
-            GridSpec(
-                gname,
-                domains,
-                episodes,
-                _parse_people(v, merged["people"], where("people"), known_people),
-                _parse_policies(v, merged["policies"], where("policies"), known_policies),
-                _parse_forms(v, merged["answer_forms"], where("answer_forms"), known_forms),
-                per,
-                _parse_kinds(v, merged["question_kinds"], where("question_kinds")),
-                "all"
-                if v.choice(merged["candidates"], CANDIDATE_RULES, where("candidates")) == "all"
-                else "after-feedback",
-            )
-        )
-    names = [g.name for g in grids]
-    for i, gname in enumerate(names):
-        if names.index(gname) != i:
-            v.fail(f"grids[{i}].name", "duplicate grid name", gname)
-    return ExperimentConfig(
-        name, description, seed, model, hypotheses, effort, tuple(grids), source
-    )
-
-
-def _parse_kinds(v: _Validator, raw: Any, path: str) -> tuple[str, ...]:
-    items = v.list(raw, path)
-    if not items:
-        v.fail(path, "must name at least one question kind", items)
-    kinds = tuple(v.choice(k, QUESTION_KINDS, f"{path}[{i}]") for i, k in enumerate(items))
-    if len(set(kinds)) != len(kinds):
-        v.fail(path, "must not repeat a kind", items)
-    return kinds
-
-
-class _Validator:
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, path: str, message: str, value: Any) -> None:
-        raise ConfigError(f"{self.source}: {path or '<top>'}: {message}, got {value!r}")
-
-    def mapping(self, raw: Any, path: str) -> dict[str, Any]:
-        if not isinstance(raw, dict) or not all(isinstance(k, str) for k in raw):
-            self.fail(path, "must be an object", raw)
-        return dict(raw)
-
-    def list(self, raw: Any, path: str) -> list[Any]:
-        if not isinstance(raw, list):
-            self.fail(path, "must be a list", raw)
-        return list(raw)
-
-    def only_keys(self, entry: Mapping[str, Any], allowed: set[str], path: str) -> None:
-        for key in entry:
-            if key not in allowed:
-                where = f"{path}.{key}" if path else key
-                self.fail(where, f"unknown key; expected one of {sorted(allowed)}", key)
-
-    def string(self, raw: Any, path: str) -> str:
-        if not isinstance(raw, str) or not raw.strip():
-            self.fail(path, "must be a non-empty string", raw)
-        return str(raw)
-
-    def integer(self, raw: Any, path: str, minimum: int) -> int:
-        if isinstance(raw, bool) or not isinstance(raw, int) or raw < minimum:
-            self.fail(path, f"must be an integer >= {minimum}", raw)
-        return int(raw)
-
-    def number(
-        self, raw: Any, path: str, low: float, high: float = math.inf, open_low: bool = False
-    ) -> float:
-        ok = isinstance(raw, int | float) and not isinstance(raw, bool) and math.isfinite(raw)
-        if ok:
-            ok = (raw > low if open_low else raw >= low) and raw <= high
-        if not ok:
-            bound = f"> {low}" if open_low else f">= {low}"
-            if high != math.inf:
-                bound += f" and <= {high}"
-            self.fail(path, f"must be a number {bound}", raw)
-        return float(raw)
-
-    def probability(self, raw: Any, path: str) -> float:
-        return self.number(raw, path, 0.0, 1.0)
-
-    def choice(self, raw: Any, options: Sequence[str], path: str) -> str:
-        if raw not in options:
-            self.fail(path, f"must be one of {list(options)}", raw)
-        return str(raw)
-
-
-def _parse_user_model(v: _Validator, raw: Any) -> UserModel:
-    entry = v.mapping(raw, "user_model")
-    v.only_keys(entry, {"beta", "alpha", "epsilon", "feature_likelihood"}, "user_model")
-    beta = v.number(entry.get("beta", 2.0), "user_model.beta", 0.0)
-    alpha = v.number(entry.get("alpha", 0.8), "user_model.alpha", 0.0, 1.0, open_low=True)
-    if alpha >= 1:
-        v.fail("user_model.alpha", "must lie strictly between 0 and 1", alpha)
-    eps = v.number(entry.get("epsilon", 0.1), "user_model.epsilon", 0.0, 0.5, open_low=True)
-    if eps >= 0.5:
-        v.fail("user_model.epsilon", "must lie strictly between 0 and 0.5", eps)
-    likelihood = v.choice(
-        entry.get("feature_likelihood", "normalized"),
-        ("normalized", "paper"),
-        "user_model.feature_likelihood",
-    )
-    return UserModel(beta, alpha, eps, "paper" if likelihood == "paper" else "normalized")
-
-
-def _parse_hypotheses(v: _Validator, raw: Any) -> HypothesisSpec:
-    entry = v.mapping(raw, "hypotheses")
-    v.only_keys(
-        entry,
-        {"explicit_size", "family_prior_share", "max_depth", "split_probability"},
-        "hypotheses",
-    )
-    return HypothesisSpec(
-        v.integer(entry.get("explicit_size", 100), "hypotheses.explicit_size", minimum=2),
-        v.probability(entry.get("family_prior_share", 0.5), "hypotheses.family_prior_share"),
-        v.integer(entry.get("max_depth", 3), "hypotheses.max_depth", minimum=1),
-        v.probability(entry.get("split_probability", 0.5), "hypotheses.split_probability"),
-    )
-
-
-def _parse_effort(v: _Validator, raw: Any) -> EffortSpec:
-    entry = v.mapping(raw, "effort")
-    v.only_keys(entry, {"correction", "answer"}, "effort")
-    correction = v.number(entry.get("correction", 1.0), "effort.correction", 0.0)
-    answer_raw = entry.get("answer", 0.5)
-    if isinstance(answer_raw, dict):
-        v.only_keys(answer_raw, set(QUESTION_KINDS), "effort.answer")
-        missing = [k for k in QUESTION_KINDS if k not in answer_raw]
-        if missing:
-            v.fail(
-                "effort.answer",
-                f"must give a cost for every kind {list(QUESTION_KINDS)}",
-                answer_raw,
-            )
-        costs = tuple(
-            (k, v.number(answer_raw[k], f"effort.answer.{k}", 0.0)) for k in QUESTION_KINDS
-        )
-    else:
-        cost = v.number(answer_raw, "effort.answer", 0.0)
-        costs = tuple((k, cost) for k in QUESTION_KINDS)
-    return EffortSpec(correction, costs)
-
-
-def _parse_domains(v: _Validator, raw: Any, path: str) -> tuple[str, ...]:
-    items = v.list(raw, path)
-    if not items:
-        v.fail(path, "must name at least one domain", items)
-    shipped = inf.shipped_domain_names()
-    out = tuple(v.choice(d, shipped, f"{path}[{i}]") for i, d in enumerate(items))
-    if len(set(out)) != len(out):
-        v.fail(path, "must not repeat a domain", items)
-    return out
-
-
-def _parse_entries(
-    v: _Validator,
-    raw: Any,
-    path: str,
-    known: Mapping[str, _Entry],
-    noun: str,
-    section: str,
-    parse_entry: Callable[[dict[str, Any], str], _Entry],
-    name_of: Callable[[_Entry], str],
-) -> tuple[_Entry, ...]:
-    """A non-empty list of entries, each inline (`parse_entry`) or, where `known` is given, the
-    name of one defined in the top-level `section`; no two with the same name."""
-    items = v.list(raw, path)
-    if not items:
-        v.fail(path, f"must hold at least one {noun}", items)
-    out: list[_Entry] = []
-    for i, item in enumerate(items):
-        where = f"{path}[{i}]"
-        if isinstance(item, str) and known:
-            if item not in known:
-                what = noun.split()[-1]
-                v.fail(where, f"names no {what} defined in '{section}' ({sorted(known)})", item)
-            out.append(known[item])
-            continue
-        out.append(parse_entry(v.mapping(item, where), where))
-    _no_duplicates(v, path, [name_of(e) for e in out])
-    return tuple(out)
-
-
-def _parse_people(
-    v: _Validator, raw: Any, path: str, known: Mapping[str, PersonSpec]
-) -> tuple[PersonSpec, ...]:
-    def person(entry: dict[str, Any], where: str) -> PersonSpec:
-        v.only_keys(
-            entry,
-            {"name", "correction_beta", "skip_correction", "wrong_answer", "dont_know"},
-            where,
-        )
-        beta_raw = entry.get("correction_beta")
-        beta = None if beta_raw is None else v.number(beta_raw, f"{where}.correction_beta", 0.0)
-        return PersonSpec(
-            v.string(entry.get("name"), f"{where}.name"),
-            beta,
-            v.probability(entry.get("skip_correction", 0.0), f"{where}.skip_correction"),
-            v.probability(entry.get("wrong_answer", 0.0), f"{where}.wrong_answer"),
-            v.probability(entry.get("dont_know", 0.0), f"{where}.dont_know"),
-        )
-
-    return _parse_entries(v, raw, path, known, "person", "people", person, lambda p: p.name)
-
-
-def _parse_policies(
-    v: _Validator, raw: Any, path: str, known: Mapping[str, PolicySpec]
-) -> tuple[PolicySpec, ...]:
-    def policy(entry: dict[str, Any], where: str) -> PolicySpec:
-        v.only_keys(entry, {"name", "threshold", "cost"}, where)
-        kind = v.choice(entry.get("name"), inf.POLICY_NAMES, f"{where}.name")
-        if "threshold" in entry and kind != "entropy":
-            v.fail(f"{where}.threshold", "only the 'entropy' policy takes a threshold", kind)
-        if "cost" in entry and kind != "eig":
-            v.fail(f"{where}.cost", "only the 'eig' policy takes a cost", kind)
-        return PolicySpec(
-            kind,
-            v.probability(entry.get("threshold", 0.55), f"{where}.threshold"),
-            v.number(entry.get("cost", 0.1), f"{where}.cost", 0.0),
-        )
-
-    return _parse_entries(v, raw, path, known, "policy", "policies", policy, lambda p: p.label)
-
-
-def _parse_forms(
-    v: _Validator, raw: Any, path: str, known: Mapping[str, AnswerForm]
-) -> tuple[AnswerForm, ...]:
-    def form(entry: dict[str, Any], where: str) -> AnswerForm:
-        v.only_keys(entry, {"name", "parser", "evidence", "typo_rate", "threads"}, where)
-        fname = v.string(entry.get("name"), f"{where}.name")
-        parser_raw = entry.get("parser")
-        if parser_raw is None:
-            extra = [k for k in ("evidence", "typo_rate", "threads") if k in entry]
-            if extra:
-                v.fail(f"{where}.{extra[0]}", "needs a 'parser' (free-text answers)", extra[0])
-            return AnswerForm(fname)
-        parser: ParserName = (
-            "lm"
-            if v.choice(parser_raw, ("grounded", "lm"), f"{where}.parser") == "lm"
-            else "grounded"
-        )
-        evidence: EvidenceMode = (
-            "top"
-            if v.choice(entry.get("evidence", "soft"), ("soft", "top"), f"{where}.evidence")
-            == "top"
-            else "soft"
-        )
-        return AnswerForm(
-            fname,
-            parser,
-            evidence,
-            v.probability(entry.get("typo_rate", 0.12), f"{where}.typo_rate"),
-            v.integer(entry.get("threads", 1), f"{where}.threads", minimum=1),
-        )
-
-    return _parse_entries(
-        v, raw, path, known, "answer form", "answer_forms", form, lambda f: f.name
-    )
-
-
-def _no_duplicates(v: _Validator, path: str, names: Sequence[str]) -> None:
-    for i, n in enumerate(names):
-        if names.index(n) != i:
-            v.fail(f"{path}[{i}]", "duplicate name", n)

@@ -410,3 +410,21 @@ def test_main_reports_bad_files(tmp_path, capsys):
     assert ex.main(["--config", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "episodes" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_top_level_defaults_are_checked_even_when_every_grid_overrides_them():
+    data = {**SMALL, "episodes": 0, "grids": [{"name": "a", "episodes": 2}]}
+    with pytest.raises(ex.ConfigError, match=r"^bad.json: episodes: must be an integer >= 1"):
+        ex.parse_config(data, "bad.json")
+
+
+def test_a_grid_inherits_what_it_leaves_out_and_overrides_what_it_sets():
+    data = {
+        **SMALL,
+        "objects_per_episode": 4,
+        "grids": [{"name": "a"}, {"objects_per_episode": None}],
+    }
+    first, second = ex.parse_config(data).grids
+    assert (first.name, first.objects_per_episode, first.episodes) == ("a", 4, 3)
+    assert (second.name, second.objects_per_episode) == ("grid1", None)
+    assert [p.label for p in first.policies] == [p.label for p in second.policies]
