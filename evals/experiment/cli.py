@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         "run_seconds": round(run_seconds, 2),
         "total_seconds": round(total, 2),
         "episodes": len(result["episodes"]),
-        "task_seconds": result["task_seconds"],
+        "unit_seconds": result["unit_seconds"],
     }
     (args.out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n", encoding="utf-8")
     print(

@@ -3,13 +3,13 @@ updates; the record logs every step and the episode's metrics."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
+from functools import partial
 from typing import Any, Protocol, overload
 
 import numpy as np
 
 import inference as inf
-from inference.belief import Belief
 from inference.codec import answer_value_to_json, question_to_json
 from inference.domain import Domain
 from inference.evidence import Answer, AnswerValue, Question
@@ -27,20 +27,23 @@ from .scenarios import (
     rng_of,
     stable_id,
 )
+from .states import BeliefState, ScenarioStates
 
 
 class _LazyRanking(Sequence[ScoredQuestion]):
-    """The ranked candidate questions, computed only when a policy looks at them."""
+    """The ranked candidate questions, computed only when a policy looks at them (and then once
+    for every run that reaches the same belief state)."""
 
-    def __init__(self, belief: Belief, questions: Sequence[Question]) -> None:
-        self._belief = belief
+    def __init__(self, state: BeliefState, key: Hashable, questions: Sequence[Question]) -> None:
+        self._state = state
+        self._key = key
         self._questions = questions
         self._ranked: list[ScoredQuestion] | None = None
 
     @property
     def ranked(self) -> list[ScoredQuestion]:
         if self._ranked is None:
-            self._ranked = inf.rank_questions(self._belief, self._questions)
+            self._ranked = self._state.ranking(self._key, self._questions)
         return self._ranked
 
     @property
@@ -163,8 +166,17 @@ def run_one(
     episode: int,
     question_kinds: Sequence[str] = QUESTION_KINDS,
     candidates: CandidateRule = "after-feedback",
+    states: ScenarioStates | None = None,
 ) -> dict[str, Any]:
-    """One pass over the scenario's objects; returns the episode's record (steps and metrics)."""
+    """One pass over the scenario's objects; returns the episode's record (steps and metrics).
+
+    `states`, the scenario's belief states, may be shared by every run of the scenario: the
+    record does not depend on it, only the time it takes.
+    """
+    if states is None:
+        states = ScenarioStates(scenario, config.user_model)
+    elif states.scenario is not scenario or states.user_model != config.user_model:
+        raise ValueError("the belief states belong to another scenario or user model")
     domain, truth = scenario.domain, scenario.truth
     person = person_spec.person(truth)
     policy = policy_spec.policy()
@@ -174,8 +186,8 @@ def run_one(
     answer_rng = rng_of(config.seed, STREAM_ANSWER, did, episode, pid)
     writer_rng = rng_of(config.seed, STREAM_WRITER, did, episode, pid)
     policy_rng = rng_of(config.seed, STREAM_POLICY, did, episode, pid)
-    belief = scenario.initial_belief(config.user_model)
-    prior_mass = scenario.truth_mass(belief)
+    state = states.root
+    prior_mass = state.truth_mass()
     steps: list[dict[str, Any]] = []
     placements: dict[str, str] = {}
     counts = dict.fromkeys(QUESTION_KINDS, 0)
@@ -183,10 +195,10 @@ def run_one(
     effort = 0.0
     for t, name in enumerate(scenario.order, 1):
         obj = domain.object(name)
-        wanted = truth.location_of(obj)
-        robot = belief.best_location(obj)
+        wanted = states.wanted[name]
+        robot = state.best_location(obj)
         reaction = person.react(domain, obj, robot, react_rng)
-        belief = belief.observe(reaction)
+        state = state.observe(reaction)
         corrected = isinstance(reaction, inf.Correction)
         moment: Moment = "correction" if corrected else "acceptance"
         final = reaction.human if isinstance(reaction, inf.Correction) else robot
@@ -199,11 +211,15 @@ def run_one(
         if final != wanted:
             final_wrong += 1
         placements[name] = final
-        ranked = _LazyRanking(
-            belief,
-            candidate_set(domain, name, scenario.order, question_kinds, candidates, placements),
+        rule = (name, tuple(question_kinds), candidates, tuple(placements.items()))
+        offered = states.candidates(
+            rule,
+            partial(
+                candidate_set, domain, name, scenario.order, question_kinds, candidates, placements
+            ),
         )
-        question = policy.choose(belief, ranked, moment, policy_rng)
+        ranked = _LazyRanking(state, rule, offered)
+        question = policy.choose(state.belief, ranked, moment, policy_rng)
         step: dict[str, Any] = {
             "object": name,
             "wanted": wanted,
@@ -216,7 +232,7 @@ def run_one(
             intended = person.answer(domain, question, answer_rng)
             answer, log = reader(domain, question, intended, writer_rng)
             try:
-                belief = belief.observe(answer)
+                state = state.observe(answer)
             except OverflowError:
                 # The family engine keeps coupled answers as an exact mixture with a size cap;
                 # past it the robot has to drop the answer. Counted, never silent.
@@ -233,18 +249,10 @@ def run_one(
                 "truthful": answer_value_to_json(person.truthful_value(domain, question)),
                 **log,
             }
-        step["entropy"] = round(belief.normalized_entropy(), 6)
-        step["truth_mass"] = round(scenario.truth_mass(belief), 6)
+        step["entropy"] = round(state.normalized_entropy(), 6)
+        step["truth_mass"] = round(state.truth_mass(), 6)
         steps.append(step)
-    correct = 0
-    predictive = 0.0
-    ids = domain.location_ids
-    table = scenario.heldout_table(belief)
-    for obj, p in zip(scenario.heldout, table, strict=True):
-        index = ids.index(truth.location_of(obj))
-        # Belief.best_location's rule: the first location within 1e-12 of the best.
-        correct += int(np.flatnonzero(p >= p.max() - 1e-12)[0]) == index
-        predictive += float(p[index])
+    correct, predictive = state.heldout_scores()
     n_heldout = max(len(scenario.heldout), 1)
     questions = sum(counts.values())
     metrics: dict[str, Any] = {
@@ -254,8 +262,8 @@ def run_one(
         "errors": errors,
         "final_wrong": final_wrong,
         "all_right_after": last_wrong,
-        "final_truth_mass": round(scenario.truth_mass(belief), 6),
-        "identified": int(scenario.identified(belief)),
+        "final_truth_mass": round(state.truth_mass(), 6),
+        "identified": int(state.identified()),
         "heldout_accuracy": round(correct / n_heldout, 6),
         "heldout_predictive": round(predictive / n_heldout, 6),
         "effort": round(effort, 6),

@@ -15,6 +15,8 @@ import pytest
 
 import inference as inf
 from evals import experiment as ex
+from evals.experiment.scenarios import leaf_distributions
+from evals.experiment.states import ScenarioStates
 from inference.latent import LocationOf
 
 EVALS = resources.files("evals")
@@ -208,6 +210,40 @@ def test_same_seed_same_results_whatever_the_workers(small_run, tmp_path):
     assert (again / "results.md").read_bytes() == (out / "results.md").read_bytes()
 
 
+def test_units_of_any_size_give_the_same_results():
+    config = ex.parse_config({**SMALL, "episodes": 2})
+    one = ex.run_experiment(config, episodes_per_unit=1)
+    whole = ex.run_experiment(config, episodes_per_unit=100)
+    for key in ("cells", "scenarios", "episodes"):
+        assert one[key] == whole[key], key
+    assert len(one["unit_seconds"]) == 2 * len(whole["unit_seconds"])
+
+
+@pytest.mark.parametrize("name", ["pantry", "dishwasher-all-trees"])
+def test_shared_belief_states_change_no_record(name):
+    """Every policy and person of an episode on one tree of belief states, against each run on
+    its own: the same records, and the shared tree holds fewer states than the runs visit."""
+    config = ex.parse_config(SMALL)
+    scenario = ex.make_scenario(inf.load_domain(name), config.hypotheses, config.seed, 1)
+    shared = ScenarioStates(scenario, config.user_model)
+    grid = config.grids[0]
+    people = [*grid.people, ex.PersonSpec("exact")]
+    visited = 0
+    for person in people:
+        for policy in grid.policies:
+            alone = ex.run_one(scenario, person, policy, ex.structured_reader, config, 1)
+            together = ex.run_one(
+                scenario, person, policy, ex.structured_reader, config, 1, states=shared
+            )
+            assert together == alone, (person.name, policy.label)
+            visited += 1 + sum(1 + ("answer" in s) for s in alone["steps"])
+    assert 1 < shared.size < visited
+    other = ex.make_scenario(inf.load_domain(name), config.hypotheses, config.seed, 2)
+    reader, policy = ex.structured_reader, grid.policies[0]
+    with pytest.raises(ValueError, match="another scenario"):
+        ex.run_one(other, people[0], policy, reader, config, 2, states=shared)
+
+
 def test_another_seed_gives_other_worlds():
     domain = inf.load_domain("laundry")
     spec = ex.HypothesisSpec(explicit_size=30)
@@ -267,6 +303,43 @@ def test_location_table_matches_predict_on_a_coupled_family_belief():
     expected = np.stack([belief.predict(LocationOf(o)) for o in objects])
     np.testing.assert_allclose(ex.location_table(belief, objects), expected, atol=1e-12)
     np.testing.assert_allclose(s.heldout_table(belief)[:40], expected, atol=1e-12)
+
+
+def _coupled_family_scenario() -> tuple[ex.Scenario, inf.FamilyBelief]:
+    base = inf.load_domain("dishwasher-all-trees")
+    s = ex.make_scenario(base, ex.HypothesisSpec(), 0, 2)
+    first = s.order[0]
+    hypothesis = [
+        q
+        for q in inf.candidate_questions(s.domain, first, s.order)
+        if isinstance(q, inf.HypothesisQuestion)
+    ]
+    belief = s.initial_belief(inf.UserModel()).observe(inf.Correction(first, "Q1", "Q2"))
+    belief = belief.observe(inf.Answer(hypothesis[0], "yes")).observe(
+        inf.Answer(hypothesis[-1], "no")
+    )
+    assert isinstance(belief, inf.FamilyBelief) and belief.coupled
+    return s, belief
+
+
+def test_leaf_distributions_are_the_engines_to_the_bit():
+    """The held-out table mirrors `FamilyBelief._leaf_distribution` for many leaves at once;
+    seeded results stay identical only while it does the very same arithmetic."""
+    s, belief = _coupled_family_scenario()
+    structure = belief.structure
+    leaves = np.stack([structure.leaves_of(o) for o in s.heldout])
+    for k in range(len(structure.subsets)):
+        used = np.unique(leaves[:, k])
+        expected = np.stack([belief._leaf_distribution(k, int(leaf)) for leaf in used])
+        assert np.array_equal(leaf_distributions(belief, k, used), expected), k
+    post = belief.subset_posterior_array
+    one_by_one = []
+    for obj in s.heldout:
+        total = np.zeros(structure.n_locations)
+        for k, leaf in enumerate(structure.leaves_of(obj)):
+            total += post[k] * belief._leaf_distribution(k, int(leaf))
+        one_by_one.append(total)
+    assert np.array_equal(ex.location_table(belief, s.heldout), np.stack(one_by_one))
 
 
 def test_explicit_heldout_table_matches_predict():
