@@ -21,6 +21,14 @@ and writes to the output folder:
   form, and `answer-forms-<grid>.png` for every grid with several answer forms;
 - `timing.json`: wall-clock time (kept out of `results.json`, which a seed fully determines).
 
+`python -m evals.experiment.bench` times the grid (CPU per turn and per episode) on a fraction
+of a config's episodes and estimates the whole config's wall time.
+
+Modules: `config` (the specs), `schema` (the config file, pydantic), `scenarios` (each episode's
+world), `states` (the belief states every run of a scenario shares), `episode` (one run),
+`grid` (the runner and its workers), `statistics`, `report` (results.json, results.md),
+`plots`, `cli`, `bench`.
+
 Design choices (documented in evals/RESULTS.md):
 
 - **True preferences.** An explicit domain ships 5-6 trees, too few to draw "many" true

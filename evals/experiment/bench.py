@@ -57,18 +57,18 @@ def main(argv: list[str] | None = None) -> int:
     ex.aggregate(small, result["episodes"], result["scenarios"])
     statistics = time.process_time() - start
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.process_time()
-        ex.write_results(small, result, Path(tmp) / "all")
-        written = time.process_time() - start
+        ex.write_plots(small, result["cells"], Path(tmp))  # loads matplotlib and its fonts
         start = time.process_time()
         ex.write_plots(small, result["cells"], Path(tmp))
         plots = time.process_time() - start
-    files = max(0.0, written - plots)
+        start = time.process_time()
+        ex.write_results(small, result, Path(tmp) / "all")  # the files, then the plots again
+        files = max(0.0, time.process_time() - start - plots)
     episodes = len(result["episodes"])
     turns = sum(len(r["steps"]) for r in result["episodes"])
     cells = run - statistics
-    print(f"config {args.config} at {args.fraction:g} of its episodes: {episodes} episodes, ")
-    print(f"{turns} turns, one process (CPU time; not counted: {', '.join(skipped) or 'none'})")
+    print(f"config {args.config} at {args.fraction:g} of its episodes: {episodes} episodes,")
+    print(f"{turns} turns, one process, CPU time (not run: {', '.join(skipped) or 'none'})")
     for what, seconds in (
         ("run the grid (cells + statistics)", run),
         ("  of which the cells", cells),
