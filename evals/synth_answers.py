@@ -258,12 +258,12 @@ def feature_answer(
     if roll < 0.22:
         return _pick(rng, ALL_ANSWERS), {"features": sorted(offered)}
     if roll < 0.30:
-        from dialogue.parsing import _concepts_of
+        from dialogue.parsing import concepts_of
 
         options = [
             (f, text)
             for f in offered
-            for c in [*_concepts_of(f), f]
+            for c in [*concepts_of(f), f]
             for text in INDIRECT.get(c, ())
         ]
         if options:

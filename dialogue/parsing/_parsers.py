@@ -1,0 +1,94 @@
+"""The parsers: grounding alone, or grounding combined with the model."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, Protocol
+
+from dialogue.model.seam import LanguageModel
+from dialogue.parsing._asked import Asked, ParseContext, ParseError
+from dialogue.parsing._calibration import Calibration, combine, load_calibration
+from dialogue.parsing._grounding import Grounding, ground
+from dialogue.parsing._lm import lm_log_probs
+from dialogue.parsing._output import ParsedAnswer, make_parsed
+
+
+class AnswerParser(Protocol):
+    """Anything that reads an answer into the closed set (the parsers here and the baselines)."""
+
+    name: str
+
+    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer: ...
+
+
+class GroundedParser:
+    """Grounding alone: no model, deterministic, fast."""
+
+    name = "grounded"
+
+    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
+        g = ground(answer, asked, context)
+        return make_parsed(asked, g.probs)
+
+
+class LMParser:
+    """Grounding combined with the model's candidate log-likelihoods (mode 'combined'), or the
+    model's few-shot scores alone (mode 'lm-only', for comparison).
+
+    Attempts to instruct the model never reach a reading other than "unclear": grounding flags
+    them and the combination keeps that verdict regardless of the model.
+    """
+
+    def __init__(
+        self,
+        model: LanguageModel,
+        calibration: Calibration | None = None,
+        mode: Literal["combined", "lm-only"] = "combined",
+        gate: float | None = None,
+    ) -> None:
+        if mode not in ("combined", "lm-only"):
+            raise ParseError(f"mode must be 'combined' or 'lm-only', got {mode!r}")
+        self.model = model
+        self.calibration = calibration if calibration is not None else load_calibration()
+        self.mode = mode
+        self.gate = self.calibration.gate if gate is None else gate
+        if not 0.0 <= self.gate <= 1.0:
+            raise ParseError(f"gate must lie in [0, 1], got {self.gate}")
+        self.name = "lm" if mode == "combined" else "lm-only"
+
+    def needs_model(self, grounding: Grounding) -> bool:
+        """Whether the combination consults the model: grounding found nothing or is unsure."""
+        if "injection" in grounding.flags or "empty" in grounding.flags:
+            return False
+        return "no-evidence" in grounding.flags or max(grounding.probs) < self.gate
+
+    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
+        g = ground(answer, asked, context)
+        if self.mode == "lm-only":
+            lm = lm_log_probs(self.model, answer, asked, context)
+            return make_parsed(asked, [math.exp(x) for x in lm])
+        if not self.needs_model(g):
+            return make_parsed(asked, g.probs)
+        lm = lm_log_probs(self.model, answer, asked, context)
+        logs = combine(asked, g.log_probs, lm, self.calibration.for_kind(asked.kind))
+        return make_parsed(asked, [math.exp(x) for x in logs])
+
+    def features(
+        self, answer: str, asked: Asked, context: ParseContext
+    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(grounding, model) normalised log-probabilities: the inputs of the combination."""
+        g = ground(answer, asked, context)
+        return g.log_probs, lm_log_probs(self.model, answer, asked, context)
+
+
+def parse_answer(
+    answer: str,
+    asked: Asked,
+    context: ParseContext,
+    model: LanguageModel | None = None,
+    calibration: Calibration | None = None,
+) -> ParsedAnswer:
+    """Parse one answer: with the model when given, else by grounding alone."""
+    if model is None:
+        return GroundedParser().parse(answer, asked, context)
+    return LMParser(model, calibration).parse(answer, asked, context)
