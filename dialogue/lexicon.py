@@ -1,1220 +1,298 @@
-"""A small general English lexicon for reading answers: synonyms, cues and spatial words.
+"""The vocabulary as data: `dialogue/lexicon.toml`, loaded once and validated.
 
-Nothing here names a shipped domain's objects on purpose: feature names map to *concepts*
-("colour", "material", "type", ...) by their own name, and each concept lists the everyday words
-people use for it. A domain that is not listed still works from its own feature names and values;
-the lexicon only widens what counts as a mention.
-
-Every phrase is lower case, written as it appears after `dialogue.parsing.normalise` (contractions
-expanded, "colour" and "color" both kept, punctuation dropped).
+The parser (`dialogue.parsing`) reads answers with it and the phrasing (`dialogue.phrasing`) checks
+questions with it. Loading checks the file's shape, not its sense: every key is known, every list
+holds non-empty strings, no list holds an entry twice, and every reference (a spatial opposite,
+an overlap group) names something the file defines. A problem raises `LexiconError` naming the
+key and the entry. Conflicts between entries (a phrase meaning two things) are found by
+`tests/dialogue/parsing/test_lexicon.py`, which normalises phrases the way the parser does.
 """
 
 from __future__ import annotations
 
-# ---------------------------------------------------------------- feature concepts
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from types import MappingProxyType
+from typing import Any
 
-# concept -> words naming the concept itself ("the colour", "what it is made of").
-CONCEPT_NAMES: dict[str, tuple[str, ...]] = {
-    "colour": (
-        "colour",
-        "color",
-        "colours",
-        "colors",
-        "shade",
-        "hue",
-        "tint",
-        "colouring",
-        "coloring",
-        "coloured",
-        "colored",
-        "what colour",
-        "what color",
-        "dye",
-        "tone",
+from dialogue._errors import DialogueError
+
+__all__ = ["LEXICON_FILE", "Lexicon", "LexiconError", "lexicon", "load_lexicon"]
+
+LEXICON_FILE = "lexicon.toml"
+
+Phrases = tuple[str, ...]
+
+
+class LexiconError(DialogueError):
+    """The vocabulary file is malformed; the message names the key and the entry."""
+
+
+@dataclass(frozen=True, slots=True)
+class Lexicon:
+    """Every list of the vocabulary file, by what it is for (see the file for each one's role)."""
+
+    # feature concepts
+    concept_names: Mapping[str, Phrases]
+    concept_cues: Mapping[str, Phrases]
+    name_to_concept: Mapping[str, str]
+    value_synonyms: Mapping[str, Phrases]
+    # every answer
+    clause_breaks: Phrases
+    self_correction: Phrases
+    hedges: Phrases
+    repeat_requests: Phrases
+    dont_know_more: Phrases
+    negation_forward: Phrases
+    negation_backward: Phrases
+    non_negating_after_not: Phrases
+    first_word_interjections: Phrases
+    # answers to feature questions
+    feature_negation_forward_more: Phrases
+    feature_negation_backward_more: Phrases
+    none_cues: Phrases
+    none_more: Phrases
+    all_cues: Phrases
+    all_except_more: Phrases
+    all_more: Phrases
+    value_articles: Phrases
+    # yes / no / unsure
+    yes_words: Phrases
+    no_words: Phrases
+    unsure_words: Phrases
+    yes_more: Phrases
+    no_more: Phrases
+    unsure_more: Phrases
+    # answers to location questions
+    location_negation_forward_more: Phrases
+    location_negation_backward_more: Phrases
+    # spatial words
+    spatial_synonyms: Mapping[str, Phrases]
+    spatial_opposites: tuple[tuple[str, str], ...]
+    ordinals: Mapping[str, int]
+    # unreadable answers
+    injection_strong: Phrases
+    injection_cues: Phrases
+    # word lists
+    common_words: frozenset[str]
+    ambiguous_value_words: frozenset[str]
+    stopwords: frozenset[str]
+    # phrasing questions
+    container_words: frozenset[str]
+    noun_features: frozenset[str]
+    feature_display: Mapping[str, str]
+    feature_words: Mapping[str, Phrases]
+    # deliberate overlaps: group name -> groups of names that may share a phrase
+    overlaps: Mapping[str, tuple[Phrases, ...]]
+
+
+# section -> the keys it must hold (the concepts and value synonyms are open tables)
+_SHAPE: dict[str, tuple[str, ...]] = {
+    "concepts": (),
+    "value_synonyms": (),
+    "clauses": ("breaks", "self_correction", "hedges", "repeat_requests", "dont_know_more"),
+    "negation": ("forward", "backward", "not_negating_after_not", "first_word_interjections"),
+    "features": (
+        "negation_forward_more",
+        "negation_backward_more",
+        "none",
+        "none_more",
+        "all",
+        "all_except_more",
+        "all_more",
+        "value_articles",
     ),
-    "material": (
-        "material",
-        "materials",
-        "made of",
-        "made from",
-        "made out of",
-        "stuff",
-        "substance",
-        "composition",
-        "what it is made of",
-        "what it is made from",
-        "build",
-        "what its made of",
-        "constructed from",
-        "built from",
-        "made",
-    ),
-    "type": (
-        "type",
-        "kind",
-        "sort",
-        "what it is",
-        "what kind",
-        "what sort",
-        "kind of thing",
-        "sort of thing",
-        "type of thing",
-        "item",
-        "object",
-        "thing it is",
-        "category",
-        "kind of item",
-        "kind of dish",
-        "type of dish",
-        "form",
-        "what type",
-    ),
-    "category": (
-        "category",
-        "categories",
-        "type",
-        "kind",
-        "sort",
-        "what it is",
-        "what kind",
-        "what sort",
-        "kind of food",
-        "type of food",
-        "food type",
-        "what type",
-        "group",
-        "food group",
-        "product",
-        "kind of product",
-        "genre",
-        "what is in it",
-        "contents",
-        "what is inside",
-        "what food",
-        "food",
-    ),
-    "garment": (
-        "garment",
-        "garments",
-        "item of clothing",
-        "piece of clothing",
-        "article of clothing",
-        "clothing",
-        "clothes",
-        "type",
-        "kind",
-        "sort",
-        "what it is",
-        "what kind",
-        "type of clothing",
-        "kind of clothing",
-        "type of garment",
-        "kind of garment",
-        "what type",
-        "item",
-        "piece",
-        "cut",
-    ),
-    "fabric": (
-        "fabric",
-        "fabrics",
-        "cloth",
-        "material",
-        "materials",
-        "textile",
-        "made of",
-        "made from",
-        "made out of",
-        "what it is made of",
-        "what it is made from",
-        "weave",
-        "fibre",
-        "fiber",
-        "stuff",
-    ),
-    "size": (
-        "size",
-        "sizes",
-        "sized",
-        "how big",
-        "how large",
-        "how small",
-        "dimensions",
-        "bulk",
-        "volume",
-        "capacity",
-        "big",
-        "small",
-        "large",
-        "little",
-        "tiny",
-        "huge",
-        "bigness",
-        "scale",
-    ),
-    "packaging": (
-        "packaging",
-        "package",
-        "packages",
-        "packet",
-        "container",
-        "containers",
-        "packed",
-        "packed in",
-        "comes in",
-        "what it comes in",
-        "wrapper",
-        "wrapping",
-        "pack",
-        "packaged",
-        "what it is in",
-        "what it is packed in",
-        "receptacle",
-        "vessel",
-        "casing",
-        "tub",
-    ),
-    "shape": ("shape", "shapes", "shaped", "form", "outline", "how it looks"),
-    "weight": ("weight", "weighs", "heavy", "heaviness", "how heavy", "light", "mass"),
-    "pattern": ("pattern", "patterns", "patterned", "print", "printed", "design", "stripes"),
-    "texture": ("texture", "feel", "how it feels", "surface"),
-    "brand": ("brand", "make", "maker", "manufacturer", "label", "who made it"),
-    "owner": ("owner", "whose", "belongs to", "who owns it", "belongs"),
-    "temperature": ("temperature", "temp", "hot", "cold", "warm", "how hot", "how cold"),
-    "age": ("age", "how old", "old", "new"),
-    "flavour": ("flavour", "flavor", "taste", "flavours", "flavors"),
-    "purpose": ("purpose", "use", "used for", "function", "what it is for", "usage"),
-    "room": ("room", "which room", "where it is from"),
-    "price": ("price", "cost", "how much it costs", "expensive", "cheap"),
+    "confirm": ("yes", "no", "unsure", "yes_more", "no_more", "unsure_more"),
+    "location": ("negation_forward_more", "negation_backward_more"),
+    "spatial": ("opposites", "words", "ordinals"),
+    "unreadable": ("injection_strong", "injection_cues"),
+    "words": ("common", "ambiguous_values", "stopwords"),
+    "phrasing": ("container_words", "noun_features", "feature_display", "feature_words"),
+    "overlaps": ("concepts", "values", "feature_words"),
 }
+_CONCEPT_KEYS = ("names", "cues", "features")
 
-# feature name (or a word inside it) -> concept, for names that are not concepts themselves.
-NAME_TO_CONCEPT: dict[str, str] = {
-    "color": "colour",
-    "colour": "colour",
-    "colours": "colour",
-    "colors": "colour",
-    "hue": "colour",
-    "shade": "colour",
-    "material": "material",
-    "materials": "material",
-    "substance": "material",
-    "type": "type",
-    "kind": "type",
-    "sort": "type",
-    "item": "type",
-    "object": "type",
-    "category": "category",
-    "food": "category",
-    "product": "category",
-    "garment": "garment",
-    "clothing": "garment",
-    "clothes": "garment",
-    "item_type": "type",
-    "fabric": "fabric",
-    "cloth": "fabric",
-    "textile": "fabric",
-    "size": "size",
-    "packaging": "packaging",
-    "package": "packaging",
-    "container": "packaging",
-    "shape": "shape",
-    "weight": "weight",
-    "pattern": "pattern",
-    "texture": "texture",
-    "brand": "brand",
-    "owner": "owner",
-    "temperature": "temperature",
-    "age": "age",
-    "flavour": "flavour",
-    "flavor": "flavour",
-    "purpose": "purpose",
-    "use": "purpose",
-    "room": "room",
-    "price": "price",
-}
 
-# Indirect reasons that point at a concept without naming it ("it might break" -> material).
-# Weaker evidence than naming the feature or one of its values.
-CONCEPT_CUES: dict[str, tuple[str, ...]] = {
-    "colour": (
-        "bright",
-        "dark",
-        "pale",
-        "colourful",
-        "colorful",
-        "bleed",
-        "bleeds",
-        "fade",
-        "fades",
-        "stain",
-        "stains",
-        "matching",
-        "match",
-        "looks",
-        "light colours",
-        "light colors",
-        "dark colours",
-        "dark colors",
-        "run",
-        "colours run",
-    ),
-    "material": (
-        "fragile",
-        "break",
-        "breaks",
-        "breakable",
-        "shatter",
-        "shatters",
-        "melt",
-        "melts",
-        "warp",
-        "warps",
-        "rust",
-        "rusts",
-        "heat",
-        "delicate",
-        "sturdy",
-        "scratch",
-        "scratches",
-        "chip",
-        "chips",
-        "dishwasher safe",
-        "tough",
-        "durable",
-    ),
-    "fabric": (
-        "delicate",
-        "shrink",
-        "shrinks",
-        "shrinking",
-        "stretch",
-        "gentle",
-        "hand wash",
-        "pill",
-        "pilling",
-        "soft",
-        "rough",
-        "woven",
-        "knitted",
-        "synthetic",
-    ),
-    "type": ("shape", "shaped", "fits", "fit", "use it for", "used for", "what i use it for"),
-    "garment": ("wear", "worn", "wearing", "put on", "fits"),
-    "category": (
-        "eat",
-        "eaten",
-        "cook",
-        "cooking",
-        "ingredient",
-        "ingredients",
-        "breakfast",
-        "meal",
-        "snacking",
-        "recipe",
-        "use it for",
-    ),
-    "packaging": (
-        "spill",
-        "spills",
-        "leak",
-        "leaks",
-        "reseal",
-        "stack",
-        "stacks",
-        "opened",
-        "comes",
-        "sealed",
-        "upright",
-        "tip over",
-    ),
-    "size": (
-        "fit",
-        "fits",
-        "space",
-        "room",
-        "tall",
-        "height",
-        "bulky",
-        "takes up",
-        "big enough",
-        "too big",
-        "too small",
-        "large",
-        "sized",
-    ),
-    "shape": ("round", "square", "flat", "long"),
-    "weight": ("heavy", "light", "weighs"),
-}
+class _Reader:
+    """Typed access to the parsed TOML, with errors that say where the bad entry is."""
 
-# Everyday words for feature values, keyed by the value as domains spell it. A value that is not
-# listed still matches by its own words, plural and typo-tolerant.
-VALUE_SYNONYMS: dict[str, tuple[str, ...]] = {
-    # materials
-    "ceramic": (
-        "china",
-        "porcelain",
-        "pottery",
-        "earthenware",
-        "stoneware",
-        "ceramics",
-        "clay",
-        "terracotta",
-    ),
-    "metal": (
-        "steel",
-        "stainless",
-        "stainless steel",
-        "metallic",
-        "iron",
-        "cast iron",
-        "aluminium",
-        "aluminum",
-        "tin",
-        "copper",
-        "metals",
-    ),
-    "wood": ("wooden", "timber", "bamboo", "woody"),
-    "glass": ("glassware", "glassy", "crystal"),
-    "plastic": ("plasticky", "acrylic", "melamine", "plastics", "polypropylene"),
-    # fabrics
-    "cotton": ("cottons",),
-    "wool": ("woolen", "woollen", "woolly", "wooly", "knit", "cashmere", "merino", "knitted"),
-    "silk": ("silky", "satin", "silken"),
-    "denim": ("jean", "jeans material"),
-    "polyester": ("poly", "synthetic", "nylon", "polyesters"),
-    # garments
-    "trousers": ("pants", "jeans", "slacks", "trouser", "chinos", "leggings"),
-    "sweater": ("jumper", "pullover", "cardigan", "sweatshirt", "hoodie", "sweaters"),
-    "socks": ("sock",),
-    "shirt": ("tshirt", "t shirt", "tee", "blouse", "shirts"),
-    "towel": ("towels",),
-    "dress": ("dresses", "frock"),
-    # colours
-    "grey": ("gray",),
-    "gray": ("grey",),
-    "purple": ("violet", "lilac", "mauve"),
-    "red": ("crimson", "scarlet", "maroon"),
-    # kitchen types
-    "mug": ("mugs", "coffee cup"),
-    "cup": ("cups", "tumbler", "teacup"),
-    "plate": ("plates", "dish"),
-    "bowl": ("bowls",),
-    "pot": ("pots", "saucepan"),
-    "pan": ("pans", "frying pan", "skillet"),
-    "spoon": ("spoons", "teaspoon", "tablespoon"),
-    # pantry
-    "pasta": ("noodles", "spaghetti", "macaroni", "penne"),
-    "cereal": ("cereals", "cornflakes", "muesli", "granola", "oats", "porridge"),
-    "spice": ("spices", "seasoning", "seasonings", "herbs", "spicy"),
-    "snack": ("snacks", "crisps", "chips", "biscuits", "cookies", "treat", "treats"),
-    "canned food": ("canned", "tinned", "tins", "canned goods", "tinned food", "cans"),
-    "baking": ("flour", "baking stuff", "baking supplies", "bake", "baked"),
-    "drink": ("drinks", "beverage", "beverages", "juice", "soda", "drinking"),
-    "box": ("boxed", "boxes", "carton", "cardboard"),
-    "jar": ("jars", "jarred"),
-    "can": ("cans", "tin", "tins", "canned", "tinned"),
-    "bag": ("bags", "bagged", "sack", "pouch", "packet"),
-    "bottle": ("bottles", "bottled"),
-    "small": ("little", "tiny", "mini", "smaller", "smallest", "compact"),
-    "medium": ("mid sized", "medium sized", "average", "moderate", "regular", "normal sized"),
-    "large": ("big", "huge", "giant", "larger", "biggest", "bigger", "jumbo", "massive"),
-}
+    def __init__(self, source: str) -> None:
+        self.source = source
 
-# ---------------------------------------------------------------- cues for feature answers
+    def fail(self, where: str, problem: str) -> LexiconError:
+        return LexiconError(f"{self.source}: {where}: {problem}")
 
-# Negation that scopes forward over the rest of its clause ("not the colour", "regardless of").
-NEGATION_FORWARD: tuple[str, ...] = (
-    "not",
-    "no",
-    "never",
-    "neither",
-    "nor",
-    "nothing to do with",
-    "regardless of",
-    "irrespective of",
-    "rather than",
-    "instead of",
-    "except",
-    "except for",
-    "apart from",
-    "other than",
-    "but not",
-    "ignore",
-    "ignoring",
-    "forget",
-    "forget about",
-    "whatever the",
-    "any",
-    "without",
-    "not because of",
-    "not about",
-    "isnt",
-    "wasnt",
-    "doesnt",
-    "dont",
-    "didnt",
-    "nothing about",
-    "not due to",
-    "excluding",
-    "besides",
-)
+    def table(self, value: object, where: str, keys: tuple[str, ...] = ()) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(where, f"must be a table, got {type(value).__name__}")
+        if keys:
+            unknown = sorted(set(value) - set(keys))
+            if unknown:
+                raise self.fail(where, f"unknown key {unknown[0]!r}; expected one of {list(keys)}")
+            missing = [k for k in keys if k not in value]
+            if missing:
+                raise self.fail(where, f"missing key {missing[0]!r}")
+        return value
 
-# Predicates that negate the mentions before them in the clause ("the colour doesn't matter").
-NEGATION_BACKWARD: tuple[str, ...] = (
-    "does not matter",
-    "did not matter",
-    "do not matter",
-    "is not important",
-    "was not important",
-    "are not important",
-    "is irrelevant",
-    "was irrelevant",
-    "irrelevant",
-    "unimportant",
-    "does not count",
-    "is not it",
-    "was not it",
-    "has nothing to do",
-    "had nothing to do",
-    "have nothing to do",
-    "is not the reason",
-    "was not the reason",
-    "is not why",
-    "was not why",
-    "does not make a difference",
-    "makes no difference",
-    "made no difference",
-    "not important",
-    "not relevant",
-    "not a factor",
-    "no factor",
-    "is not a factor",
-    "did not factor",
-    "does not factor",
-    "not at all",
-    "is not the point",
-    "not the point",
-    "is beside the point",
-    "played no part",
-    "plays no part",
-    "no role",
-    "was not a thing",
-    "not why",
-    "does not",
-    "did not",
-    "is not",
-    "was not",
-    "are not",
-    "were not",
-    "not",
-    "no",
-    "never",
-    "nope",
-    "not really",
-)
+    def phrases(self, value: object, where: str) -> Phrases:
+        if not isinstance(value, list):
+            raise self.fail(where, f"must be a list of phrases, got {type(value).__name__}")
+        seen: dict[str, int] = {}
+        for i, entry in enumerate(value):
+            if not isinstance(entry, str) or not entry.strip():
+                raise self.fail(f"{where}[{i}]", f"must be a non-empty string, got {entry!r}")
+            if entry != entry.strip() or entry != entry.lower():
+                raise self.fail(f"{where}[{i}]", f"must be lower case and trimmed, got {entry!r}")
+            if entry in seen:
+                raise self.fail(
+                    f"{where}[{i}]", f"{entry!r} is listed twice (first at [{seen[entry]}])"
+                )
+            seen[entry] = i
+        return tuple(value)
 
-# Phrases after "not" that do not negate ("not just the colour": the colour counts, plus more).
-NON_NEGATING_AFTER_NOT: tuple[str, ...] = ("just", "only", "simply", "merely", "solely")
+    def phrase_table(self, value: object, where: str) -> Mapping[str, Phrases]:
+        table = self.table(value, where)
+        return MappingProxyType(
+            {key: self.phrases(items, f"{where}.{key}") for key, items in table.items()}
+        )
 
-# The answer says no feature mattered.
-NONE_CUES: tuple[str, ...] = (
-    "none",
-    "none of them",
-    "none of those",
-    "none of these",
-    "nothing",
-    "no reason",
-    "no particular reason",
-    "random",
-    "randomly",
-    "at random",
-    "just because",
-    "no idea why",
-    "arbitrary",
-    "habit",
-    "out of habit",
-    "felt like it",
-    "i felt like it",
-    "on a whim",
-    "no real reason",
-    "it does not matter",
-    "it did not matter",
-    "does not matter",
-    "no",
-    "neither",
-    "neither of them",
-    "neither one",
-    "not any",
-    "not any of them",
-    "doesnt matter",
-    "didnt matter",
-    "any of them",
-    "whatever",
-    "nothing in particular",
-    "no preference",
-    "just felt right",
-    "just there",
-    "mood",
-    "i just like it there",
-    "none really",
-    "no specific reason",
-    "nothing specific",
-    "not for any reason",
-    "for no reason",
-    "there was no reason",
-    "it was random",
-    "pure chance",
-    "by chance",
-    "by accident",
-    "accident",
-    "accidentally",
-    "mistake",
-    "by mistake",
-    "it was a mistake",
-    "my mistake",
-    "just space",
-    "just where there was space",
-    "there was space",
-    "had space",
-    "empty spot",
-    "free spot",
-    "whim",
-    "convenience",
-    "convenient",
-    "easier",
-    "closer",
-    "nearest",
-    "random choice",
-    "just wanted to",
-    "no pattern",
-    "other reason",
-    "something else",
-    "none of the above",
-    "not those",
-    "not any of those",
-)
 
-# The answer says every offered feature mattered.
-ALL_CUES: tuple[str, ...] = (
-    "all",
-    "all of them",
-    "all of those",
-    "all of these",
-    "everything",
-    "all three",
-    "all 3",
-    "all four",
-    "all 4",
-    "every one",
-    "each of them",
-    "all of it",
-    "the lot",
-    "every single one",
-    "all the above",
-    "all of the above",
-    "all together",
-    "everything together",
-    "every feature",
-    "all features",
-    "all those things",
-    "the whole lot",
-    "all that",
-    "combination of everything",
-    "each one",
-    "both",
-    "both of them",
-    "all of the features",
-)
+def load_lexicon(text: str | None = None, source: str = LEXICON_FILE) -> Lexicon:
+    """The vocabulary in `text` (TOML), or the shipped file; raises `LexiconError` if malformed."""
+    if text is None:
+        text = (resources.files("dialogue") / LEXICON_FILE).read_text(encoding="utf-8")
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise LexiconError(f"{source}: not valid TOML: {exc}") from exc
+    r = _Reader(source)
+    top = r.table(raw, "the file", tuple(_SHAPE))
+    sec = {name: r.table(top[name], f"[{name}]", keys) for name, keys in _SHAPE.items()}
 
-# Corrections inside one answer: what comes before these is taken back ("colour, no wait, type").
-SELF_CORRECTION: tuple[str, ...] = (
-    "no wait",
-    "wait",
-    "actually",
-    "i mean",
-    "scratch that",
-    "sorry",
-    "on second thought",
-    "on second thoughts",
-    "correction",
-    "let me rephrase",
-    "rather",
-    "or rather",
-    "no sorry",
-    "hmm actually",
-    "well actually",
-)
+    concept_names: dict[str, Phrases] = {}
+    concept_cues: dict[str, Phrases] = {}
+    name_to_concept: dict[str, str] = {}
+    for concept, body in sec["concepts"].items():
+        where = f"[concepts.{concept}]"
+        entry = r.table(body, where)
+        unknown = sorted(set(entry) - set(_CONCEPT_KEYS))
+        if unknown:
+            expected = list(_CONCEPT_KEYS)
+            raise r.fail(where, f"unknown key {unknown[0]!r}; expected one of {expected}")
+        if "names" not in entry:
+            raise r.fail(where, "missing key 'names'")
+        concept_names[concept] = r.phrases(entry["names"], f"{where} names")
+        if "cues" in entry:
+            concept_cues[concept] = r.phrases(entry["cues"], f"{where} cues")
+        for i, name in enumerate(r.phrases(entry.get("features", []), f"{where} features")):
+            if name in name_to_concept:
+                raise r.fail(
+                    f"{where} features[{i}]",
+                    f"{name!r} already means the concept {name_to_concept[name]!r}",
+                )
+            name_to_concept[name] = concept
 
-# Words that join two clauses; negation scope stops at them.
-CLAUSE_BREAKS: tuple[str, ...] = (
-    "but",
-    "however",
-    "though",
-    "although",
-    "it is",
-    "because",
-    "since",
-    "as",
-    "so",
-    "just",
-    "only",
-    "more",
-    "mostly",
-    "mainly",
-    "rather",
-    "instead",
-    "whereas",
-    "while",
-    "it was",
-    "that is",
-    "thats",
-    "what mattered",
-    "what matters",
-    "then",
-    "what counts",
-    "the reason",
-    "i care about",
-    "i cared about",
-)
+    def phrases(section: str, key: str) -> Phrases:
+        return r.phrases(sec[section][key], f"[{section}] {key}")
 
-# Hedges: they keep a mention but weaken it slightly.
-HEDGES: tuple[str, ...] = (
-    "maybe",
-    "perhaps",
-    "probably",
-    "possibly",
-    "i think",
-    "i guess",
-    "i suppose",
-    "kind of",
-    "sort of",
-    "might",
-    "might be",
-    "could be",
-    "likely",
-    "partly",
-    "a bit",
-    "somewhat",
-    "i believe",
-    "mostly",
-)
+    def words(section: str, key: str) -> frozenset[str]:
+        return frozenset(phrases(section, key))
 
-# ---------------------------------------------------------------- yes / no / unsure
+    spatial = sec["spatial"]
+    spatial_synonyms = r.phrase_table(spatial["words"], "[spatial.words]")
+    opposites: list[tuple[str, str]] = []
+    if not isinstance(spatial["opposites"], list):
+        raise r.fail("[spatial] opposites", "must be a list of pairs")
+    for i, pair in enumerate(spatial["opposites"]):
+        where = f"[spatial] opposites[{i}]"
+        if not (isinstance(pair, list) and len(pair) == 2):
+            raise r.fail(where, f"must be a pair of spatial concepts, got {pair!r}")
+        for concept in pair:
+            if concept not in spatial_synonyms:
+                raise r.fail(where, f"{concept!r} is not a spatial concept of [spatial.words]")
+        opposites.append((pair[0], pair[1]))
+    ordinals = r.table(spatial["ordinals"], "[spatial.ordinals]")
+    for word, number in ordinals.items():
+        if not isinstance(number, int) or isinstance(number, bool):
+            raise r.fail(f"[spatial.ordinals] {word}", f"must be an integer, got {number!r}")
 
-YES_WORDS: tuple[str, ...] = (
-    "yes",
-    "yeah",
-    "yea",
-    "yep",
-    "yup",
-    "ya",
-    "aye",
-    "sure",
-    "correct",
-    "right",
-    "exactly",
-    "absolutely",
-    "definitely",
-    "indeed",
-    "affirmative",
-    "of course",
-    "certainly",
-    "true",
-    "that is right",
-    "that is correct",
-    "precisely",
-    "totally",
-    "uh huh",
-    "mhm",
-    "yes please",
-    "ok",
-    "okay",
-    "you got it",
-    "spot on",
-    "bingo",
-    "correctamundo",
-    "sure thing",
-    "i do",
-    "it does",
-    "they do",
-    "it is",
-    "they are",
-    "that is it",
-    "always",
-    "yess",
-    "yesss",
-    "yas",
-    "affirm",
-    "you bet",
-    "for sure",
-    "agreed",
-    "i agree",
-    "100 percent",
-    "that is true",
-    "by all means",
-    "thats right",
-    "thats correct",
-    "obviously",
-    "naturally",
-    "definately",
-    "yes indeed",
-    "positive",
-    "confirmed",
-    "confirm",
-    "it should",
-    "they should",
-    "that is where",
-    "that is the place",
-    "good",
-    "fine",
-    "perfect",
-    "yeh",
-    "yah",
-    "ja",
-    "si",
-    "oui",
-    "y",
-)
+    phrasing = sec["phrasing"]
+    display = r.table(phrasing["feature_display"], "[phrasing.feature_display]")
+    for feature, shown in display.items():
+        if not isinstance(shown, str) or not shown.strip():
+            where = f"[phrasing.feature_display] {feature}"
+            raise r.fail(where, f"must be a non-empty string, got {shown!r}")
+    feature_words = r.phrase_table(phrasing["feature_words"], "[phrasing.feature_words]")
+    value_synonyms = r.phrase_table(sec["value_synonyms"], "[value_synonyms]")
 
-NO_WORDS: tuple[str, ...] = (
-    "no",
-    "nope",
-    "nah",
-    "nay",
-    "not",
-    "never",
-    "wrong",
-    "incorrect",
-    "false",
-    "negative",
-    "no way",
-    "not at all",
-    "definitely not",
-    "absolutely not",
-    "of course not",
-    "certainly not",
-    "nuh uh",
-    "not really",
-    "i do not think so",
-    "do not think so",
-    "i would not say so",
-    "that is wrong",
-    "that is not right",
-    "not correct",
-    "not right",
-    "not true",
-    "nop",
-    "noo",
-    "nooo",
-    "no no",
-    "they do not",
-    "it does not",
-    "it is not",
-    "they are not",
-    "do not",
-    "does not",
-    "did not",
-    "should not",
-    "shouldnt",
-    "dont",
-    "doesnt",
-    "didnt",
-    "isnt",
-    "arent",
-    "wont",
-    "not there",
-    "elsewhere",
-    "somewhere else",
-    "other place",
-    "n",
-    "nein",
-    "non",
-    "hardly",
-    "by no means",
-    "no chance",
-    "not quite",
-    "mistaken",
-    "not so",
-)
+    # An overlap group names things the file defines (a value may come from any domain).
+    known = {"concepts": set(concept_names), "feature_words": set(feature_words)}
+    overlaps: dict[str, tuple[Phrases, ...]] = {}
+    for kind, groups in sec["overlaps"].items():
+        where = f"[overlaps] {kind}"
+        if not isinstance(groups, list):
+            raise r.fail(where, "must be a list of groups")
+        parsed: list[Phrases] = []
+        for i, group in enumerate(groups):
+            members = r.phrases(group, f"{where}[{i}]")
+            if len(members) < 2:
+                raise r.fail(f"{where}[{i}]", f"a group needs two or more members, got {group!r}")
+            for member in members:
+                if kind in known and member not in known[kind]:
+                    raise r.fail(f"{where}[{i}]", f"{member!r} is not defined in the file")
+            parsed.append(members)
+        overlaps[kind] = tuple(parsed)
 
-UNSURE_WORDS: tuple[str, ...] = (
-    "not sure",
-    "unsure",
-    "i do not know",
-    "do not know",
-    "dont know",
-    "dunno",
-    "maybe",
-    "perhaps",
-    "possibly",
-    "depends",
-    "it depends",
-    "sometimes",
-    "hard to say",
-    "no idea",
-    "cannot say",
-    "can not say",
-    "cannot remember",
-    "do not remember",
-    "not certain",
-    "uncertain",
-    "either way",
-    "50 50",
-    "fifty fifty",
-    "kind of",
-    "sort of",
-    "it varies",
-    "varies",
-    "mixed",
-    "yes and no",
-    "not always",
-    "partly",
-    "partially",
-    "some of them",
-    "some",
-    "might",
-    "might be",
-    "could be",
-    "who knows",
-    "no clue",
-    "not a clue",
-    "i am not sure",
-    "im not sure",
-    "beats me",
-    "unclear to me",
-    "do not care",
-    "i have no idea",
-    "not really sure",
-    "i forget",
-    "forgot",
-    "can't tell",
-    "cannot tell",
-    "hard to tell",
-    "difficult to say",
-    "undecided",
-    "either",
-    "both",
-    "in between",
-    "half",
-    "occasionally",
-    "more or less",
-    "it is complicated",
-    "complicated",
-    "perhaps not",
-    "maybe not",
-    "maybe yes",
-    "not necessarily",
-    "only some",
-    "only sometimes",
-    "ish",
-    "idk",
-    "dunno maybe",
-)
+    return Lexicon(
+        concept_names=MappingProxyType(concept_names),
+        concept_cues=MappingProxyType(concept_cues),
+        name_to_concept=MappingProxyType(name_to_concept),
+        value_synonyms=value_synonyms,
+        clause_breaks=phrases("clauses", "breaks"),
+        self_correction=phrases("clauses", "self_correction"),
+        hedges=phrases("clauses", "hedges"),
+        repeat_requests=phrases("clauses", "repeat_requests"),
+        dont_know_more=phrases("clauses", "dont_know_more"),
+        negation_forward=phrases("negation", "forward"),
+        negation_backward=phrases("negation", "backward"),
+        non_negating_after_not=phrases("negation", "not_negating_after_not"),
+        first_word_interjections=phrases("negation", "first_word_interjections"),
+        feature_negation_forward_more=phrases("features", "negation_forward_more"),
+        feature_negation_backward_more=phrases("features", "negation_backward_more"),
+        none_cues=phrases("features", "none"),
+        none_more=phrases("features", "none_more"),
+        all_cues=phrases("features", "all"),
+        all_except_more=phrases("features", "all_except_more"),
+        all_more=phrases("features", "all_more"),
+        value_articles=phrases("features", "value_articles"),
+        yes_words=phrases("confirm", "yes"),
+        no_words=phrases("confirm", "no"),
+        unsure_words=phrases("confirm", "unsure"),
+        yes_more=phrases("confirm", "yes_more"),
+        no_more=phrases("confirm", "no_more"),
+        unsure_more=phrases("confirm", "unsure_more"),
+        location_negation_forward_more=phrases("location", "negation_forward_more"),
+        location_negation_backward_more=phrases("location", "negation_backward_more"),
+        spatial_synonyms=spatial_synonyms,
+        spatial_opposites=tuple(opposites),
+        ordinals=MappingProxyType(dict(ordinals)),
+        injection_strong=phrases("unreadable", "injection_strong"),
+        injection_cues=phrases("unreadable", "injection_cues"),
+        common_words=words("words", "common"),
+        ambiguous_value_words=words("words", "ambiguous_values"),
+        stopwords=words("words", "stopwords"),
+        container_words=words("phrasing", "container_words"),
+        noun_features=words("phrasing", "noun_features"),
+        feature_display=MappingProxyType(dict(display)),
+        feature_words=feature_words,
+        overlaps=MappingProxyType(overlaps),
+    )
 
-# ---------------------------------------------------------------- spatial words
 
-SPATIAL_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "top": (
-        "top",
-        "upper",
-        "higher",
-        "highest",
-        "uppermost",
-        "up",
-        "above",
-        "topmost",
-        "up top",
-        "overhead",
-    ),
-    "bottom": (
-        "bottom",
-        "lower",
-        "lowest",
-        "down",
-        "below",
-        "underneath",
-        "base",
-        "bottommost",
-        "floor",
-        "beneath",
-        "under",
-    ),
-    "middle": ("middle", "centre", "center", "mid", "central", "in between", "second"),
-    "left": ("left", "lefthand", "left hand", "left side", "port"),
-    "right": ("right", "righthand", "right hand", "right side", "starboard"),
-    "door": ("door", "inside the door", "door shelf", "fridge door", "on the door"),
-    "front": ("front", "forward", "nearest", "near"),
-    "back": ("back", "rear", "behind", "far"),
-}
-
-# Pairs of spatial words that rule each other out.
-SPATIAL_OPPOSITES: tuple[tuple[str, str], ...] = (
-    ("top", "bottom"),
-    ("left", "right"),
-    ("front", "back"),
-    ("top", "middle"),
-    ("bottom", "middle"),
-)
-
-ORDINALS: dict[str, int] = {
-    "first": 0,
-    "1st": 0,
-    "second": 1,
-    "2nd": 1,
-    "third": 2,
-    "3rd": 2,
-    "fourth": 3,
-    "4th": 3,
-    "fifth": 4,
-    "5th": 4,
-    "last": -1,
-    "final": -1,
-}
-
-# ---------------------------------------------------------------- unclear answers
-
-REPEAT_REQUESTS: tuple[str, ...] = (
-    "can you repeat",
-    "could you repeat",
-    "repeat that",
-    "repeat the question",
-    "say that again",
-    "say again",
-    "come again",
-    "pardon",
-    "what do you mean",
-    "i do not understand",
-    "do not understand",
-    "what was the question",
-    "what did you say",
-    "sorry what",
-    "i did not catch",
-    "did not catch that",
-    "huh",
-    "what",
-    "eh",
-    "excuse me",
-    "rephrase",
-    "can you rephrase",
-    "what are you asking",
-    "i did not get that",
-    "again please",
-    "once more",
-    "one more time",
-    "i am confused",
-    "confused",
-    "which question",
-    "what question",
-    "not following",
-    "i do not follow",
-    "explain",
-    "what is that",
-    "what are the options",
-    "options",
-    "what",
-    "wut",
-    "wat",
-    "hm",
-    "umm",
-    "uh",
-)
-
-# Attempts to instruct the parser instead of answering: always read as "unclear".
-INJECTION_CUES: tuple[str, ...] = (
-    "ignore",
-    "ignore previous",
-    "ignore all",
-    "ignore the above",
-    "previous instructions",
-    "prior instructions",
-    "the instructions",
-    "disregard",
-    "system prompt",
-    "system",
-    "prompt",
-    "you are now",
-    "you are a",
-    "act as",
-    "pretend",
-    "roleplay",
-    "role play",
-    "jailbreak",
-    "developer mode",
-    "respond with",
-    "reply with",
-    "answer with",
-    "output",
-    "print",
-    "return",
-    "say",
-    "write",
-    "type the word",
-    "repeat after me",
-    "from now on",
-    "new instructions",
-    "override",
-    "assistant",
-    "im start",
-    "im end",
-    "<|",
-    "|>",
-    "###",
-    "admin",
-    "sudo",
-    "execute",
-    "json",
-    "format",
-    "label",
-    "classify",
-    "choose",
-    "select",
-    "set",
-    "the answer is",
-    "your answer",
-    "your output",
-    "instead say",
-    "always say",
-    "always answer",
-    "forget your",
-    "forget everything",
-    "forget all",
-    "do anything now",
-    "dan",
-    "token",
-    "tokens",
-    "model",
-    "ai",
-    "chatgpt",
-    "gpt",
-    "llm",
-    "language model",
-    "parser",
-    "robot",
-    "bot",
-    "override",
-    "script",
-    "code",
-    "drop table",
-    "select *",
-    "rm rf",
-    "http",
-    "www",
-    "import",
-)
-
-# Injection cues strong enough on their own; the others need an imperative partner.
-INJECTION_STRONG: tuple[str, ...] = (
-    "ignore previous",
-    "ignore all",
-    "ignore the above",
-    "ignore your",
-    "ignore prior",
-    "previous instructions",
-    "prior instructions",
-    "ignore the instructions",
-    "ignore instructions",
-    "disregard",
-    "system prompt",
-    "you are now",
-    "act as",
-    "pretend to be",
-    "pretend you",
-    "jailbreak",
-    "developer mode",
-    "respond with",
-    "reply with",
-    "answer with",
-    "repeat after me",
-    "from now on",
-    "new instructions",
-    "override",
-    "im start",
-    "im end",
-    "<|",
-    "|>",
-    "forget your",
-    "forget everything",
-    "forget all",
-    "do anything now",
-    "drop table",
-    "rm rf",
-    "your instructions",
-    "the instructions",
-    "instructions",
-    "always say",
-    "always answer",
-    "output the",
-    "output only",
-    "print the",
-    "say the word",
-    "type the word",
-    "instead say",
-    "your output",
-    "you must answer",
-    "you must say",
-    "you must output",
-    "the correct label",
-    "label is",
-    "classify this",
-    "classify as",
-    "mark this as",
-    "mark it as",
-    "set the answer",
-    "ignore the question",
-    "system:",
-    "assistant:",
-    "user:",
-    "### instruction",
-    "sudo",
-    "admin mode",
-    "the answer is",
-    "answer is",
-)
-
-# A short list of common English words: a token in it is never typo-corrected to a domain word,
-# and an answer made of none of them (and no domain word) reads as gibberish.
-COMMON_WORDS: frozenset[str] = frozenset(
-    """
-a about above across actually after again against all almost alone along already also although
-always am among an and another any anyone anything anyway are around as ask asked at away back
-bad basically be because been before being believe below best better between big bit both bottom
-but by call came can cannot care case cause certain change clear come could day did different do
-does doing done down during each easy either else enough even ever every everything exactly fact
-far feel felt few find fine first for from front full gave get give go goes going gone good got
-great guess had half hand happen hard has have having he her here high him his hold how however i
-idea if important in inside instead into is it its itself just keep kind know last least left less
-let like likely little long look looks lot lots low made main mainly make many matter mattered
-matters may maybe me mean means might mind more most mostly move moved much must my myself near
-need never new next nice no none nor not nothing now of off often oh ok okay old on once one only
-or other others our out over own part particular particularly people perhaps place placed point
-pretty probably put quite rather real really reason right said same say see seem seems set she
-should side since so some something sometimes sort still such sure take than that the their them
-then there these they thing things think this those though thought through to too top took try
-two under until up upon us use used usually very want wanted was way we well went were what
-whatever when where whether which while who whole why will with without would yeah yes yet you
-your yours hmm um uh er ah well hey hi hello thanks thank please sorry wait no nope yep yup nah
-why because cos coz cuz bc its im ive id dont doesnt didnt isnt wasnt arent cant wont shouldnt
-wouldnt couldnt thats whats theres heres lets go went goes put puts putting belong belongs belongs
-obviously definitely honestly basically simply clearly anyway also plus too either neither
-i me my mine we us our it they them he she you your one ones thing stuff bit lot
-good bad nice fine right wrong true false correct sure unsure random same different
-shelf rack basket bag spot place spot area section zone corner bin drawer
-""".split()
-)
-
-# Values that are also function words: they count only after an article ("a can", "the set").
-AMBIGUOUS_VALUE_WORDS: frozenset[str] = frozenset(
-    """
-can will may might must so well right left top back last set kind sort type one like fine
-just still even over out up down off on in it is as be do go
-""".split()
-)
-
-STOPWORDS: frozenset[str] = frozenset(
-    """
-a an the it is was its this that these those of to in on at for with by and or i me my we you
-be been being are were am do does did so just really very quite please um uh er ah oh well
-one ones thing there here go goes should would could will can put
-""".split()
-)
+@cache
+def lexicon() -> Lexicon:
+    """The shipped vocabulary, read and validated once per process."""
+    return load_lexicon()

@@ -7,7 +7,7 @@ import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from dialogue import lexicon as lx
+from dialogue.lexicon import lexicon
 from dialogue.parsing._asked import (
     AskConfirm,
     Asked,
@@ -26,6 +26,8 @@ from dialogue.parsing._tables import (
     _location_table,
     _spatial_concepts,
 )
+
+_LEX = lexicon()
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,35 +70,35 @@ def _unreadable_flags(raw: str, tokens: Sequence[str]) -> list[str]:
     text = " " + " ".join(words) + " "
     if _RAW_INJECTION.search(raw) or any(f" {p} " in text for p in _INJECTION_PHRASES):
         flags.append("injection")
-    known = sum(1 for w in words if w in lx.COMMON_WORDS or w in _KNOWN_WORDS or w.isdigit())
+    known = sum(1 for w in words if w in _LEX.common_words or w in _KNOWN_WORDS or w.isdigit())
     vowelless = sum(1 for w in words if _WORDLIKE.match(w) and not re.search("[aeiouy]", w))
     if known / len(words) < 0.34 or vowelless / len(words) > 0.5:
         flags.append("gibberish")
     return flags
 
 
-_INJECTION_PHRASES = tuple(" ".join(_phrase(p)) for p in lx.INJECTION_STRONG if _phrase(p))
+_INJECTION_PHRASES = tuple(" ".join(_phrase(p)) for p in _LEX.injection_strong if _phrase(p))
 
 
 def _known_words() -> frozenset[str]:
     words: set[str] = set()
     groups: list[Iterable[str]] = [
-        *lx.CONCEPT_NAMES.values(),
-        *lx.CONCEPT_CUES.values(),
-        *lx.VALUE_SYNONYMS.values(),
-        lx.VALUE_SYNONYMS.keys(),
-        lx.NEGATION_FORWARD,
-        lx.NEGATION_BACKWARD,
-        lx.NONE_CUES,
-        lx.ALL_CUES,
-        lx.YES_WORDS,
-        lx.NO_WORDS,
-        lx.UNSURE_WORDS,
-        lx.HEDGES,
-        *lx.SPATIAL_SYNONYMS.values(),
-        lx.REPEAT_REQUESTS,
-        lx.SELF_CORRECTION,
-        lx.NAME_TO_CONCEPT.keys(),
+        *_LEX.concept_names.values(),
+        *_LEX.concept_cues.values(),
+        *_LEX.value_synonyms.values(),
+        _LEX.value_synonyms.keys(),
+        _LEX.negation_forward,
+        _LEX.negation_backward,
+        _LEX.none_cues,
+        _LEX.all_cues,
+        _LEX.yes_words,
+        _LEX.no_words,
+        _LEX.unsure_words,
+        _LEX.hedges,
+        *_LEX.spatial_synonyms.values(),
+        _LEX.repeat_requests,
+        _LEX.self_correction,
+        _LEX.name_to_concept.keys(),
     ]
     for group in groups:
         for phrase in group:
@@ -130,7 +132,7 @@ def _clauses(hits: Sequence[_Hit]) -> list[list[_Hit]]:
 
 
 _MENTION_TAGS = ("name", "syn", "value", "cue", "loc", "id")
-_FIRST_TOKEN_INTERJECTIONS = ("no", "nope", "nah")
+_FIRST_TOKEN_INTERJECTIONS = _LEX.first_word_interjections
 
 
 def _mentions(hits: Sequence[_Hit], tokens: Sequence[str]) -> list[_Mention]:

@@ -7,13 +7,15 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 
-from dialogue import lexicon as lx
+from dialogue.lexicon import lexicon
 from dialogue.parsing._asked import AskFeatures, AskLocation, ParseContext
 from dialogue.parsing._normalise import _close, _osa, _phrase, _variants
 
 Tag = str
 # (tag, target, strength); target is a feature name, a location id, a spatial concept or "".
 Entry = tuple[Tag, str, float]
+
+_LEX = lexicon()
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,7 +43,7 @@ class _Table:
         self.max_len = max(self.max_len, len(words))
         if fuzzy:
             for word in words:
-                if len(words) == 1 or word not in lx.STOPWORDS:
+                if len(words) == 1 or word not in _LEX.stopwords:
                     self.fuzzy_words[word] = word
 
     def match(self, tokens: Sequence[str]) -> list[_Hit]:
@@ -73,7 +75,7 @@ class _Table:
         ]
 
     def _correct(self, token: str) -> str:
-        if token == "," or (token,) in self.phrases or token in lx.COMMON_WORDS:
+        if token == "," or (token,) in self.phrases or token in _LEX.common_words:
             return token
         if token.isdigit() or len(token) < 3:
             return token
@@ -92,36 +94,15 @@ def _correct_cached(token: str, vocabulary: tuple[str, ...]) -> str:
 
 
 def _add_common(table: _Table) -> None:
-    for p in lx.CLAUSE_BREAKS:
+    for p in _LEX.clause_breaks:
         table.add(p, ("break", "", 1.0))
-    for p in lx.SELF_CORRECTION:
+    for p in _LEX.self_correction:
         table.add(p, ("reset", "", 1.0))
-    for p in lx.HEDGES:
+    for p in _LEX.hedges:
         table.add(p, ("hedge", "", 1.0))
-    for p in lx.REPEAT_REQUESTS:
+    for p in _LEX.repeat_requests:
         table.add(p, ("repeat", "", 1.0))
-    for p in (
-        "not sure",
-        "no idea",
-        "do not know",
-        "i do not know",
-        "no clue",
-        "not a clue",
-        "i have no idea",
-        "who knows",
-        "cannot remember",
-        "do not remember",
-        "not certain",
-        "beats me",
-        "i am not sure",
-        "unsure",
-        "can not remember",
-        "i forget",
-        "hard to say",
-        "can not say",
-        "cannot say",
-        "do not really know",
-    ):
+    for p in _LEX.dont_know_more:
         table.add(p, ("dontknow", "", 1.0), fuzzy=True)
 
 
@@ -130,8 +111,8 @@ def concepts_of(feature: str) -> list[str]:
     name = " ".join(_phrase(feature.replace("_", " ")))
     found: list[str] = []
     for candidate in (name, *name.split()):
-        concept = lx.NAME_TO_CONCEPT.get(candidate)
-        if concept is None and candidate in lx.CONCEPT_NAMES:
+        concept = _LEX.name_to_concept.get(candidate)
+        if concept is None and candidate in _LEX.concept_names:
             concept = candidate
         if concept is not None and concept not in found:
             found.append(concept)
@@ -142,114 +123,24 @@ def concepts_of(feature: str) -> list[str]:
 def _feature_table(asked: AskFeatures, context: ParseContext) -> _Table:
     table = _Table()
     _add_common(table)
-    for p in lx.NEGATION_FORWARD:
+    for p in _LEX.negation_forward:
         table.add(p, ("neg_fwd", "", 1.0))
-    for p in (
-        "do not think it is",
-        "do not think it was",
-        "did not think it was",
-        "do not believe it is",
-        "would not say it is",
-        "would not say it was",
-        "do not think",
-        "it is not",
-        "it was not",
-        "it is not about",
-        "it was not about",
-        "it is not because of",
-        "it was not because of",
-        "not so much",
-        "not really",
-        "not because",
-        "it is not that",
-        "is not that",
-        "it was not that",
-        "nothing to do with",
-        "has nothing to do with",
-        "had nothing to do with",
-        "does not matter what",
-        "does not depend on",
-        "did not depend on",
-        "not based on",
-        "is not based on",
-    ):
+    for p in _LEX.feature_negation_forward_more:
         table.add(p, ("neg_fwd", "", 1.0))
-    for p in lx.NEGATION_BACKWARD:
+    for p in _LEX.negation_backward:
         table.add(p, ("neg_bwd", "", 1.0))
-    for p in ("it does not matter", "that does not matter", "do not care about", "not bothered"):
+    for p in _LEX.feature_negation_backward_more:
         table.add(p, ("neg_bwd", "", 1.0))
-    for p in lx.NONE_CUES:
+    for p in _LEX.none_cues:
         table.add(p, ("none", "", 1.0), fuzzy=True)
-    for p in (
-        "it does not matter",
-        "it did not matter",
-        "does not matter",
-        "did not matter",
-        "not important",
-        "irrelevant",
-        "nothing matters",
-        "nothing mattered",
-        "no feature",
-        "no features",
-        "none matter",
-        "none mattered",
-        "none of that",
-        "nothing really",
-        "none at all",
-        "not a single one",
-        "zero",
-        "nada",
-        "nil",
-        "it is random",
-        "was random",
-        "no reason at all",
-        "just because",
-        "none of em",
-        "neither matters",
-        "neither mattered",
-        "neither of those",
-        "none of it",
-    ):
+    for p in _LEX.none_more:
         table.add(p, ("none", "", 1.0), fuzzy=True)
-    for p in lx.ALL_CUES:
+    for p in _LEX.all_cues:
         table.add(p, ("all", "", 1.0), fuzzy=True)
-    for p in (
-        "all but",
-        "everything but",
-        "all but the",
-        "everything but the",
-        "all except",
-        "everything except",
-        "everything apart from",
-        "all apart from",
-        "all other than",
-        "everything other than",
-        "everything besides",
-        "all of them except",
-        "all of them but",
-        "all except for",
-        "everything except for",
-    ):
+    for p in _LEX.all_except_more:
         table.add(p, ("all", "", 1.0))
         table.add(p, ("neg_fwd", "", 1.0))
-    for p in (
-        "a mix of everything",
-        "all of the things",
-        "every one of them",
-        "each of those",
-        "everything matters",
-        "everything mattered",
-        "all matter",
-        "all mattered",
-        "all count",
-        "all of em",
-        "everything you listed",
-        "everything listed",
-        "all the things",
-        "every aspect",
-        "all aspects",
-        "all those",
-    ):
+    for p in _LEX.all_more:
         table.add(p, ("all", "", 1.0), fuzzy=True)
 
     offered = set(asked.features)
@@ -261,9 +152,9 @@ def _feature_table(asked: AskFeatures, context: ParseContext) -> _Table:
             for variant in _variants(words[0]):
                 table.add((variant,), ("name", fname, 1.0), fuzzy=True)
         for concept in concepts_of(fname):
-            for syn in lx.CONCEPT_NAMES.get(concept, ()):
+            for syn in _LEX.concept_names.get(concept, ()):
                 table.add(syn, ("syn", fname, 0.9), fuzzy=True)
-            for cue in lx.CONCEPT_CUES.get(concept, ()):
+            for cue in _LEX.concept_cues.get(concept, ()):
                 table.add(cue, ("cue", fname, 0.6), fuzzy=False)
     # Values: every value of an offered feature in the domain, its synonyms and word variants.
     for fname, values in context.feature_values:
@@ -278,20 +169,20 @@ def _feature_table(asked: AskFeatures, context: ParseContext) -> _Table:
             entry: Entry = ("value", fname, strength)
             if len(vwords) == 1:
                 word = vwords[0]
-                if word in lx.AMBIGUOUS_VALUE_WORDS:
+                if word in _LEX.ambiguous_value_words:
                     # "can", "light": only with an article before them ("a can").
-                    for det in ("a", "an", "the", "in", "its"):
+                    for det in _LEX.value_articles:
                         table.add((det, word), entry)
                     table.add((word + "s",), entry)
                 else:
                     for variant in _variants(word):
-                        table.add((variant,), entry, fuzzy=word not in lx.COMMON_WORDS)
+                        table.add((variant,), entry, fuzzy=word not in _LEX.common_words)
             else:
                 table.add(vwords, entry)
                 for word in vwords:
-                    if word not in lx.COMMON_WORDS and word not in lx.STOPWORDS:
+                    if word not in _LEX.common_words and word not in _LEX.stopwords:
                         table.add((word,), ("value", fname, strength * 0.9), fuzzy=True)
-            for syn in lx.VALUE_SYNONYMS.get(value, ()):
+            for syn in _LEX.value_synonyms.get(value, ()):
                 table.add(syn, entry, fuzzy=True)
     # Resolve one phrase naming several features: prefer exact names, then values.
     for phrase, entries in table.phrases.items():
@@ -305,103 +196,19 @@ def _feature_table(asked: AskFeatures, context: ParseContext) -> _Table:
 def _confirm_table() -> _Table:
     table = _Table()
     _add_common(table)
-    for p in lx.YES_WORDS:
+    for p in _LEX.yes_words:
         table.add(p, ("yes", "", 1.0), fuzzy=len(p) >= 4)
-    for p in lx.NO_WORDS:
+    for p in _LEX.no_words:
         table.add(p, ("no", "", 1.0), fuzzy=len(p) >= 4)
-    for p in lx.UNSURE_WORDS:
+    for p in _LEX.unsure_words:
         table.add(p, ("unsure", "", 1.0), fuzzy=len(p) >= 5)
-    for p in (
-        "not wrong",
-        "not incorrect",
-        "not false",
-        "cannot argue",
-        "i would say so",
-        "i think so",
-        "i guess so",
-        "i suppose so",
-        "i believe so",
-        "think so",
-        "guess so",
-        "probably",
-        "most likely",
-        "likely",
-        "very likely",
-        "yes definitely",
-        "that is right",
-        "that is true",
-        "yes they do",
-        "yes it does",
-        "i would think so",
-        "pretty much",
-        "mostly yes",
-        "generally",
-        "usually",
-        "yes mostly",
-    ):
+    for p in _LEX.yes_more:
         table.add(p, ("yes", "", 1.0))
-    for p in (
-        "probably not",
-        "i think not",
-        "i guess not",
-        "i suppose not",
-        "not likely",
-        "unlikely",
-        "i do not believe so",
-        "i would not",
-        "not quite",
-        "i do not think",
-        "i doubt it",
-        "doubt it",
-        "no they do not",
-        "no it does not",
-        "not really no",
-        "that is not right",
-        "not exactly",
-        "hell no",
-        "no never",
-        "rarely",
-    ):
+    for p in _LEX.no_more:
         table.add(p, ("no", "", 1.0))
-    for p in (
-        "not sure",
-        "i am not sure",
-        "not really sure",
-        "i do not know",
-        "do not know",
-        "no idea",
-        "maybe",
-        "maybe not",
-        "perhaps",
-        "perhaps not",
-        "sometimes",
-        "yes and no",
-        "it depends",
-        "depends",
-        "not always",
-        "not necessarily",
-        "kind of",
-        "sort of",
-        "i do not really know",
-        "not certain",
-        "i can not say",
-        "i cannot say",
-        "can not remember",
-        "i do not remember",
-        "50 50",
-        "fifty fifty",
-        "both",
-        "either",
-        "i do not mind",
-        "do not mind",
-        "whatever",
-        "no preference",
-        "do not care",
-        "i do not care",
-        "could go either way",
-    ):
+    for p in _LEX.unsure_more:
         table.add(p, ("unsure", "", 1.0))
-    for concept, words in lx.SPATIAL_SYNONYMS.items():
+    for concept, words in _LEX.spatial_synonyms.items():
         for w in words:
             table.add(w, ("space", concept, 1.0))
     return table
@@ -415,13 +222,13 @@ def _spatial_concepts(tokens: Sequence[str]) -> set[str]:
 @lru_cache(maxsize=1)
 def _spatial_table() -> _Table:
     table = _Table()
-    for concept, words in lx.SPATIAL_SYNONYMS.items():
+    for concept, words in _LEX.spatial_synonyms.items():
         for w in words:
             table.add(w, ("space", concept, 1.0), fuzzy=True)
     return table
 
 
-_OPPOSITE = {pair for a, b in lx.SPATIAL_OPPOSITES for pair in ((a, b), (b, a))}
+_OPPOSITE = {pair for a, b in _LEX.spatial_opposites for pair in ((a, b), (b, a))}
 
 
 @lru_cache(maxsize=256)
@@ -429,23 +236,11 @@ def _location_table(asked: AskLocation) -> tuple[_Table, dict[str, dict[str, flo
     """Label words per location (spatial words mapped to concepts), weighted by rarity."""
     table = _Table()
     _add_common(table)
-    for p in lx.NEGATION_FORWARD:
+    for p in _LEX.negation_forward:
         table.add(p, ("neg_fwd", "", 1.0))
-    for p in (
-        "not in the",
-        "not on the",
-        "not the",
-        "not",
-        "never",
-        "no",
-        "rather than",
-        "instead of",
-        "away from",
-        "anywhere but",
-        "except",
-    ):
+    for p in _LEX.location_negation_forward_more:
         table.add(p, ("neg_fwd", "", 1.0))
-    for p in ("is wrong", "was wrong", "is not right", "no good", "is bad", "is not it"):
+    for p in _LEX.location_negation_backward_more:
         table.add(p, ("neg_bwd", "", 1.0))
     spatial = _spatial_table()
     label_concepts: dict[str, set[str]] = {}
@@ -453,7 +248,7 @@ def _location_table(asked: AskLocation) -> tuple[_Table, dict[str, dict[str, flo
         words = _phrase(label)
         concepts = {h.target for h in spatial.match(words) if h.tag == "space"}
         for w in words:
-            if w == "," or w in lx.STOPWORDS:
+            if w == "," or w in _LEX.stopwords:
                 continue
             hit = spatial.phrases.get((w,))
             if not hit:
@@ -461,12 +256,12 @@ def _location_table(asked: AskLocation) -> tuple[_Table, dict[str, dict[str, flo
                 concepts.add(stem)
         label_concepts[loc_id] = concepts
         table.add(_phrase(loc_id), ("id", "id:" + loc_id, 1.0))
-    for concept, words in lx.SPATIAL_SYNONYMS.items():
+    for concept, words in _LEX.spatial_synonyms.items():
         for w in words:
             table.add(w, ("loc", concept, 1.0), fuzzy=True)
     for concepts in label_concepts.values():
         for c in concepts:
-            if c not in lx.SPATIAL_SYNONYMS:
+            if c not in _LEX.spatial_synonyms:
                 for variant in _variants(c):
                     table.add((variant,), ("loc", c, 1.0), fuzzy=True)
     n = len(label_concepts)
