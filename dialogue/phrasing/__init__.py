@@ -1,0 +1,41 @@
+"""Turn a structured question into a short English question, with the model or a template.
+
+The 135M model alone phrases poorly, so it is given a few-shot prompt (examples from a toolbox and
+a bookshelf, never the domain being asked about, so it has nothing to copy), samples a few
+candidates in one batch, and each candidate must pass `validate`: it is one short question, it
+names the object, and it offers exactly what the structured question offers. The valid candidate
+with the best log-likelihood per token wins; when none is valid the deterministic
+`template_text` is used. Either way the result records the path taken and why.
+
+Nothing downstream sees raw model text: a candidate only becomes `PhrasedQuestion.text` after it
+passes every rule.
+"""
+
+from __future__ import annotations
+
+from dialogue.phrasing._prompt import (
+    Candidate,
+    PhrasedQuestion,
+    PhrasingPath,
+    choose,
+    phrase_prompt,
+    phrase_question,
+)
+from dialogue.phrasing._templates import PhrasingError, reask_text, template_text
+from dialogue.phrasing._validation import MAX_WORDS, Failure, Rule, validate
+
+__all__ = [
+    "MAX_WORDS",
+    "Candidate",
+    "Failure",
+    "PhrasedQuestion",
+    "PhrasingError",
+    "PhrasingPath",
+    "Rule",
+    "choose",
+    "phrase_prompt",
+    "phrase_question",
+    "reask_text",
+    "template_text",
+    "validate",
+]

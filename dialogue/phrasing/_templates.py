@@ -1,0 +1,148 @@
+"""The deterministic template: a plain wording of every question, and the re-ask."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from dialogue._errors import DialogueError
+from dialogue.lexicon import lexicon
+from inference.domain import Domain
+from inference.evidence import (
+    FeatureQuestion,
+    HypothesisQuestion,
+    Question,
+    StateQuestion,
+)
+
+_LEX = lexicon()
+
+
+class PhrasingError(DialogueError):
+    """A question does not fit the domain it is to be phrased for, or a prompt is malformed."""
+
+
+def template_text(question: Question, domain: Domain) -> str:
+    """A deterministic wording of `question`, using location and group labels, never ids."""
+    if isinstance(question, FeatureQuestion):
+        if not question.features:
+            raise PhrasingError(f"feature question about {question.object!r} offers no features")
+        _check_features(question.features, domain)
+        names = [FEATURE_DISPLAY.get(f, f) for f in question.features]
+        they = _plural_name(question.object)
+        if len(names) == 1:
+            return (
+                f"Did the {names[0]} of the {question.object} matter for where "
+                f"{'they go' if they else 'it goes'}?"
+            )
+        return (
+            f"Which mattered for where the {question.object} {'go' if they else 'goes'}: "
+            f"{'their' if they else 'its'} {_join(names, 'or')}?"
+        )
+    if isinstance(question, HypothesisQuestion):
+        _check_locations(question.locations, domain)
+        where = _place_phrase(question.target)
+        if not question.condition:
+            return f"Does everything go {where}?"
+        return f"Do {_items_phrase(question.condition, domain)} go {where}?"
+    if isinstance(question, StateQuestion):
+        label = _location_label(question.location, domain)
+        verb = "Are" if _plural_name(question.object) else "Is"
+        return f"{verb} the {question.object} placed correctly {_place_phrase(label)}?"
+    return f"Where should the {question.object} go?"
+
+
+def reask_text(question: Question, domain: Domain) -> str:
+    """The question again, for when an answer could not be read, with how to answer it."""
+    sorry = "Sorry, I didn't catch that."
+    text = template_text(question, domain)
+    if isinstance(question, FeatureQuestion):
+        if len(question.features) == 1:  # a yes/no question
+            return f"{sorry} {text} Please say yes, no or not sure."
+        return f"{sorry} {text} You can name more than one."
+    if isinstance(question, HypothesisQuestion | StateQuestion):
+        return f"{sorry} {text} Please say yes, no or not sure."
+    labels = [loc.label for loc in domain.locations]
+    sep = "; " if any("," in label for label in labels) else ", "
+    options = sep.join(labels[:-1]) + f"{sep.rstrip()} or {labels[-1]}"
+    return f"{sorry} {text} The places are: {options}."
+
+
+def _join(words: Sequence[str], conjunction: str) -> str:
+    if len(words) == 1:
+        return words[0]
+    return f"{', '.join(words[:-1])} {conjunction} {words[-1]}"
+
+
+# Labels whose last word is a container take "in"; shelves, racks and sides take "on".
+_IN_WORDS = _LEX.container_words
+# Features whose values are nouns: "white shirts", not "white shirt items".
+_NOUN_FEATURES = _LEX.noun_features
+_SIZE_FEATURES = frozenset({"size"})
+# How a feature is named in a question when its bare name reads badly ("its garment").
+FEATURE_DISPLAY = _LEX.feature_display
+
+
+def _plural_name(name: str) -> bool:
+    """Whether an object's name is plural ('black denim trousers', not 'small can of beans')."""
+    words = name.lower().split()
+    return "of" not in words and words[-1].endswith("s") and not words[-1].endswith("ss")
+
+
+def _place_phrase(label: str) -> str:
+    last = label.replace(",", " ").split()[-1].lower()
+    inside = last in _IN_WORDS or _singular(last) in _IN_WORDS
+    return f"{'in' if inside else 'on'} the {label}"
+
+
+def _singular(word: str) -> str:
+    for ending, replacement in (("ies", "y"), ("xes", "x"), ("ses", "s"), ("s", "")):
+        if word.endswith(ending):
+            return word[: -len(ending)] + replacement
+    return word
+
+
+def _items_phrase(condition: Sequence[tuple[str, str]], domain: Domain) -> str:
+    order = {name: i for i, name in enumerate(domain.feature_names)}
+    for feature, _ in condition:
+        if feature not in order:
+            raise PhrasingError(
+                f"unknown feature {feature!r}; features are {list(domain.feature_names)}"
+            )
+    # Size comes first in English ("small spice jars"), then the domain's order.
+    ordered = sorted(condition, key=lambda pair: (pair[0] not in _SIZE_FEATURES, order[pair[0]]))
+    nouns = [value for feature, value in ordered if feature in _NOUN_FEATURES]
+    adjectives = [value for feature, value in ordered if feature not in _NOUN_FEATURES]
+    head = " ".join(_plural(noun) for noun in nouns[-1:]) if nouns else "items"
+    return " ".join([*adjectives, *nouns[:-1], head])
+
+
+def _plural(noun: str) -> str:
+    if noun.endswith(("ss", "sh", "ch", "x", "z")):
+        return noun + "es"
+    if noun.endswith("s"):
+        return noun  # already plural: trousers, socks
+    if len(noun) > 1 and noun.endswith("y") and noun[-2] not in "aeiou":
+        return noun[:-1] + "ies"
+    return noun + "s"
+
+
+def _location_label(location_id: str, domain: Domain) -> str:
+    try:
+        return domain.location(location_id).label
+    except KeyError:
+        raise PhrasingError(
+            f"unknown location {location_id!r}; locations are {list(domain.location_ids)}"
+        ) from None
+
+
+def _check_locations(location_ids: Sequence[str], domain: Domain) -> None:
+    for location_id in location_ids:
+        _location_label(location_id, domain)
+
+
+def _check_features(features: Sequence[str], domain: Domain) -> None:
+    for feature in features:
+        if feature not in domain.feature_names:
+            raise PhrasingError(
+                f"unknown feature {feature!r}; features are {list(domain.feature_names)}"
+            )
