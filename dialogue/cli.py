@@ -183,8 +183,8 @@ def _experiment(args: argparse.Namespace, rest: list[str]) -> int:
 def _train_parser(args: argparse.Namespace) -> int:
     """Regenerate the templated dev answers and refit the parser's calibration (not run by
     setup or CI; the result is committed with its provenance)."""
-    from dialogue.parse_training import main as fit_main
-    from evals.synth_answers import main as synth_main
+    from dialogue.parsing.training.fit import main as fit_main
+    from dialogue.parsing.training.synth import main as synth_main
 
     work = Path(args.work_dir)
     dev = work / "synth-fit.jsonl"

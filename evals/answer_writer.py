@@ -8,7 +8,7 @@ names ("because it's glass"), negations ("the colour has nothing to do with it")
 the text back, so the cost of its mistakes shows up end to end.
 
 This writer is deliberately separate from the parser's own training and calibration templates
-(`evals/synth_answers.py`, `dialogue/parse_training.py`) and from the parser's lexicon: it imports
+(`dialogue/parsing/training/synth.py` and `fit.py`) and from the parser's lexicon: it imports
 nothing from `dialogue` or from those modules, and `tests/test_answer_writer.py` checks both that
 and that no written answer is an exact duplicate of a templated training answer. Otherwise the
 free-text results would only measure how well the parser recalls its own templates.

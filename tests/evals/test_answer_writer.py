@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import inference as inf
+from dialogue.parsing.training import synth as synth_answers
 from evals import answer_writer as aw
-from evals import synth_answers
 from tests.paths import ROOT
 
 DOMAINS = ("dishwasher", "pantry", "laundry")

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from evals.synth_answers import generate
+from dialogue.parsing.training.synth import generate
 from tests.paths import ROOT
 
 EVAL_FILES = ["handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl"]
@@ -17,7 +17,7 @@ def norm(text: str) -> str:
 
 
 def test_no_eval_answer_is_in_the_training_data():
-    # The documented fit: python -m evals.synth_answers --n 300 --seed 7 (see the calibration's
+    # The documented fit: clarify train-parser (--n 300 --seed 7) (see the calibration's
     # provenance); larger draws of the same generator are checked too.
     training = {
         norm(row["answer"])

@@ -14,10 +14,10 @@ import pytest
 
 import inference as inf
 from dialogue.parsing import ParsedAnswer, candidates
+from dialogue.parsing.cases import load_cases
 from dialogue.sessions import turns
 from dialogue.sessions.language import Language
 from dialogue.sessions.session import Session, SessionSettings, creation_event
-from evals.parse_eval import load_cases
 from tests.paths import ROOT
 
 HOSTILE = [

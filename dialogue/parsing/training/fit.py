@@ -6,8 +6,10 @@ log-probabilities of every candidate are computed; per question kind, the four c
 the candidates, L2-regularised towards (1, 0, 0, 0), plain gradient descent in numpy). The result
 is written as JSON with its provenance: dev-file hash, seed, steps, case counts.
 
-    python -m dialogue.parse_training --dev runs/synth-dev.jsonl --domain-dir runs/domains \
+    python -m dialogue.parsing.training.fit --dev runs/synth-dev.jsonl --domain-dir runs/domains \
         --out dialogue/adapters/parse_calibration.json
+
+(`clarify train-parser` draws the dev answers with `dialogue.parsing.training.synth` and runs this.)
 """
 
 from __future__ import annotations
@@ -68,9 +70,11 @@ def mean_log_likelihood(rows: Sequence[FitRow], w: Sequence[float]) -> float:
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.transformers_backend import load_model
     from dialogue.parsing import LMParser, candidates, ground, lm_log_probs
-    from evals.parse_eval import load_cases  # the CLI reads eval-schema files
+    from dialogue.parsing.cases import load_cases
 
-    ap = argparse.ArgumentParser(prog="python -m dialogue.parse_training", description=__doc__)
+    ap = argparse.ArgumentParser(
+        prog="python -m dialogue.parsing.training.fit", description=__doc__
+    )
     ap.add_argument("--dev", type=Path, required=True)
     ap.add_argument("--domain-dir", type=Path, action="append", default=[])
     ap.add_argument("--out", type=Path, required=True)

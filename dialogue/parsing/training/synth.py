@@ -4,7 +4,10 @@ Answers are drawn from hand-written templates over a domain's own feature names,
 location labels, with the shipped domains and two made-up ones (a toolbox, a bookshelf) so
 nothing is tuned to one vocabulary. Randomness comes from an injected `numpy.random.Generator`.
 
-    python -m evals.synth_answers --n 600 --seed 0 --out runs/synth-dev.jsonl
+    python -m dialogue.parsing.training.synth --n 600 --seed 0 --out runs/synth-dev.jsonl
+
+No answer of the shipped eval sets (`evals/datasets/*.jsonl`) is ever drawn: they are read as
+files, not imported, so this training code depends on nothing in `evals`.
 """
 
 from __future__ import annotations
@@ -14,14 +17,18 @@ import hashlib
 import json
 from collections.abc import Sequence
 from functools import cache
-from importlib import resources
 from itertools import combinations
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from dialogue.parsing import ParseError, concepts_of
 from inference.domain import Domain, DomainObject, load_domain, parse_domain
+
+# The shipped eval sets, held out of every draw. A checkout and an install both put `evals/`
+# beside `dialogue/`, so the folder is found from here without importing `evals`.
+HELD_OUT_DIR = Path(__file__).resolve().parents[3] / "evals" / "datasets"
 
 EXTRA_DOMAINS: tuple[dict[str, Any], ...] = (
     {
@@ -258,13 +265,8 @@ def feature_answer(
     if roll < 0.22:
         return _pick(rng, ALL_ANSWERS), {"features": sorted(offered)}
     if roll < 0.30:
-        from dialogue.parsing import concepts_of
-
         options = [
-            (f, text)
-            for f in offered
-            for c in [*concepts_of(f), f]
-            for text in INDIRECT.get(c, ())
+            (f, text) for f in offered for c in [*concepts_of(f), f] for text in INDIRECT.get(c, ())
         ]
         if options:
             f, text = options[int(rng.integers(len(options)))]
@@ -373,10 +375,17 @@ def location_answer(
     return text, {"location": loc_id}
 
 
-def generate(n: int, rng: np.random.Generator) -> list[dict[str, Any]]:
-    """`n` cases in the eval-case schema, spread over domains and question kinds."""
+def generate(
+    n: int, rng: np.random.Generator, held_out: frozenset[str] | None = None
+) -> list[dict[str, Any]]:
+    """`n` cases in the eval-case schema, spread over domains and question kinds.
+
+    An answer in `held_out` (normalised; by default every answer of the shipped eval sets) is
+    drawn again.
+    """
     domains = all_domains()
-    held_out = held_out_answers()
+    if held_out is None:
+        held_out = held_out_answers()
     rows: list[dict[str, Any]] = []
     while len(rows) < n:
         i = len(rows)
@@ -417,15 +426,19 @@ def normalise_answer(text: str) -> str:
 
 
 @cache
-def held_out_answers() -> frozenset[str]:
-    """Every answer of the shipped eval sets, normalised: never part of training data."""
-    folder = resources.files("evals") / "datasets"
+def held_out_answers(folder: Path = HELD_OUT_DIR) -> frozenset[str]:
+    """Every answer of the eval sets in `folder`, normalised: never part of training data."""
+    paths = sorted(folder.glob("*.jsonl")) if folder.is_dir() else []
+    if not paths:
+        raise ParseError(
+            f"no held-out eval sets (*.jsonl) in {folder}: training answers must be drawn "
+            "knowing which answers the evals hold out"
+        )
     out: set[str] = set()
-    for path in folder.iterdir():
-        if path.name.endswith(".jsonl"):
-            for line in path.read_text(encoding="utf-8").splitlines():
-                if line.strip():
-                    out.add(normalise_answer(str(json.loads(line)["answer"])))
+    for path in paths:
+        for line in path.read_text(encoding="utf-8").splitlines():
+            if line.strip():
+                out.add(normalise_answer(str(json.loads(line)["answer"])))
     return frozenset(out)
 
 
@@ -435,12 +448,20 @@ def rows_hash(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m evals.synth_answers", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m dialogue.parsing.training.synth", description=__doc__
+    )
     parser.add_argument("--n", type=int, default=600)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument(
+        "--held-out",
+        type=Path,
+        default=HELD_OUT_DIR,
+        help="folder of eval sets (*.jsonl) whose answers are never drawn",
+    )
     args = parser.parse_args(argv)
-    rows = generate(args.n, np.random.default_rng(args.seed))
+    rows = generate(args.n, np.random.default_rng(args.seed), held_out_answers(args.held_out))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with args.out.open("w", encoding="utf-8") as fh:
         for row in rows:
