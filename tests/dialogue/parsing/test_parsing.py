@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from dialogue.model.fake import FakeLanguageModel
-from dialogue.model.prompts import render
+from dialogue.model.prompts import render, template_names
 from dialogue.parsing import (
     END_OF_TURN,
     AskConfirm,
@@ -31,6 +31,7 @@ from dialogue.parsing import (
 )
 from inference.domain import load_domain
 from inference.evidence import FeatureQuestion, LocationQuestion, StateQuestion
+from tests.golden import assert_golden, golden_path
 
 DISH = load_domain("dishwasher")
 PANTRY = load_domain("pantry")
@@ -329,46 +330,40 @@ def test_chat_markers_in_an_answer_cannot_forge_turns() -> None:
 
 # ---------------------------------------------------------------- golden renders
 
+# The exact renders live in tests/golden/prompts/, one file per template and case (regenerate
+# with CLARIFY_REGEN_GOLDEN=1, see tests/golden/__init__.py).
+QUERY_CASES = {
+    "features": {
+        "object_name": "red mug",
+        "object_features": [("color", "red"), ("type", "mug")],
+        "features": ["color", "type"],
+        "question": "",
+        "locations": [],
+        "answer": "the colour",
+    },
+    "confirm": {
+        "object_name": "cup",
+        "object_features": [("color", "red")],
+        "features": [],
+        "question": "Do red items go on top?",
+        "locations": [],
+        "answer": "yes",
+    },
+    "location": {
+        "object_name": "cup",
+        "object_features": [("color", "red")],
+        "features": [],
+        "question": "",
+        "locations": ["top shelf", "door rack"],
+        "answer": "door",
+    },
+}
 
-def test_golden_render_parse_query_features() -> None:
-    text = render(
-        "parse_query.j2",
-        kind="features",
-        object_name="red mug",
-        object_features=[("color", "red"), ("type", "mug")],
-        features=["color", "type"],
-        question="",
-        locations=[],
-        answer="the colour",
-    )
-    assert text == (
-        'Object: red mug (color: red, type: mug)\nFeatures: color, type\nAnswer: "the colour"\n'
-    )
 
-
-def test_golden_render_parse_query_confirm_and_location() -> None:
-    confirm = render(
-        "parse_query.j2",
-        kind="confirm",
-        object_name="cup",
-        object_features=[("color", "red")],
-        features=[],
-        question="Do red items go on top?",
-        locations=[],
-        answer="yes",
-    )
-    assert confirm == 'Object: cup (color: red)\nQuestion: Do red items go on top?\nAnswer: "yes"\n'
-    where = render(
-        "parse_query.j2",
-        kind="location",
-        object_name="cup",
-        object_features=[("color", "red")],
-        features=[],
-        question="",
-        locations=["top shelf", "door rack"],
-        answer="door",
-    )
-    assert where == 'Object: cup (color: red)\nPlaces: top shelf; door rack\nAnswer: "door"\n'
+@pytest.mark.parametrize("kind", sorted(QUERY_CASES))
+def test_golden_render_parse_query(kind: str) -> None:
+    text = render("parse_query.j2", kind=kind, **QUERY_CASES[kind])
+    assert_golden(f"prompts/parse_query_{kind}.txt", text)
 
 
 @pytest.mark.parametrize(
@@ -403,6 +398,14 @@ def test_golden_render_prefix_templates(name: str, first_example: str, turns: in
     assert text.startswith("[system]\nYou read a person's answer")
     assert first_example in text
     assert text.count("[user]\n") == turns == text.count("[assistant]\n")
+    assert_golden(f"prompts/{name.removesuffix('.j2')}.txt", text)
+
+
+def test_every_parsing_template_has_a_golden_render() -> None:
+    parsing = {n.removesuffix(".j2") for n in template_names() if n.startswith("parse_")}
+    golden = {p.stem for p in golden_path("prompts").glob("parse_*.txt")}
+    assert {g for g in golden if not g.startswith("parse_query_")} | {"parse_query"} == parsing
+    assert {f"parse_query_{kind}" for kind in QUERY_CASES} <= golden
 
 
 def test_grounding_is_deterministic() -> None:

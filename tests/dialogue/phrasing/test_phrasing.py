@@ -38,6 +38,7 @@ from inference.evidence import (
     StateQuestion,
 )
 from inference.questions import candidate_questions
+from tests.golden import assert_golden
 
 DOMAINS = ("dishwasher", "pantry", "laundry")
 
@@ -694,7 +695,8 @@ def test_naming_another_place_always_invalidates_a_place_question(data: st.DataO
 
 # ---------------------------------------------------------------- golden prompts
 
-# BEGIN GOLDEN PROMPTS (exact renders of each prompts/phrase_*.j2 with fixed inputs)
+# Exact renders of each prompts/phrase_*.j2 with fixed inputs live in tests/golden/prompts/
+# (regenerate with CLARIFY_REGEN_GOLDEN=1, see tests/golden/__init__.py).
 GOLDEN_PROMPTS = [
     (
         "phrase_feature.j2",
@@ -703,37 +705,6 @@ GOLDEN_PROMPTS = [
             "choices": "color, type",
             "draft": "Which mattered for where the blue mug goes: its color or type?",
         },
-        (
-            "<<system>>\n"
-            "You reword a robot's question for the person it helps to tidy up. Keep the "
-            "same object and ask about exactly the same choices: all of them, and no "
-            "others. Reply with one short question.\n"
-            "<<user>>\n"
-            "Object: orange steel hammer\n"
-            "Choices: length, material, weight\n"
-            "Reword: Which mattered for where the orange steel hammer goes: its length, "
-            "material or weight?\n"
-            "<<assistant>>\n"
-            "Did the hammer's length, material or weight decide where it goes?\n"
-            "<<user>>\n"
-            "Object: thick paperback novel\n"
-            "Choices: thickness, genre\n"
-            "Reword: Which mattered for where the thick paperback novel goes: its "
-            "thickness or genre?\n"
-            "<<assistant>>\n"
-            "Was it the novel's thickness or genre that mattered?\n"
-            "<<user>>\n"
-            "Object: old leather atlas\n"
-            "Choices: age, cover, subject\n"
-            "Reword: Which mattered for where the old leather atlas goes: its age, cover "
-            "or subject?\n"
-            "<<assistant>>\n"
-            "Did the atlas's age, cover or subject decide where it goes?\n"
-            "<<user>>\n"
-            "Object: blue mug\n"
-            "Choices: color, type\n"
-            "Reword: Which mattered for where the blue mug goes: its color or type?\n"
-        ),
     ),
     (
         "phrase_hypothesis.j2",
@@ -743,40 +714,6 @@ GOLDEN_PROMPTS = [
             "place": "top rack",
             "draft": "Do blue items go on the top rack?",
         },
-        (
-            "<<system>>\n"
-            "You reword a robot's yes-or-no question for the person it helps to tidy up. "
-            "Keep exactly the same items and the same place, and add no others. Reply "
-            "with one short question.\n"
-            "<<user>>\n"
-            "Items: steel items\n"
-            "Place: tool drawer\n"
-            "Reword: Do steel items go in the tool drawer?\n"
-            "<<assistant>>\n"
-            "Should steel items go in the tool drawer?\n"
-            "<<user>>\n"
-            "Items: thick novels\n"
-            "Place: second shelf, left\n"
-            "Reword: Do thick novels go on the second shelf, left?\n"
-            "<<assistant>>\n"
-            "Do thick novels belong on the second shelf, left?\n"
-            "<<user>>\n"
-            "Items: tiny brass screws\n"
-            "Place: parts tray\n"
-            "Reword: Do tiny brass screws go in the parts tray?\n"
-            "<<assistant>>\n"
-            "Should tiny brass screws be kept in the parts tray?\n"
-            "<<user>>\n"
-            "Items: old items\n"
-            "Place: lower drawers\n"
-            "Reword: Do old items go in the lower drawers?\n"
-            "<<assistant>>\n"
-            "Do old items belong in the lower drawers?\n"
-            "<<user>>\n"
-            "Items: blue items\n"
-            "Place: top rack\n"
-            "Reword: Do blue items go on the top rack?\n"
-        ),
     ),
     (
         "phrase_state.j2",
@@ -785,35 +722,6 @@ GOLDEN_PROMPTS = [
             "place": "top rack, left",
             "draft": "Is the blue mug placed correctly on the top rack, left?",
         },
-        (
-            "<<system>>\n"
-            "You reword a robot's yes-or-no question for the person it helps to tidy up. "
-            "Keep the same object and the same place, and name no other place. Reply with "
-            "one short question.\n"
-            "<<user>>\n"
-            "Object: orange steel hammer\n"
-            "Place: tool drawer\n"
-            "Reword: Is the orange steel hammer placed correctly in the tool drawer?\n"
-            "<<assistant>>\n"
-            "Does the orange steel hammer belong in the tool drawer?\n"
-            "<<user>>\n"
-            "Object: thick paperback novel\n"
-            "Place: second shelf, left\n"
-            "Reword: Is the thick paperback novel placed correctly on the second shelf, "
-            "left?\n"
-            "<<assistant>>\n"
-            "Should the novel be on the second shelf, left?\n"
-            "<<user>>\n"
-            "Object: tiny brass screw\n"
-            "Place: parts tray\n"
-            "Reword: Is the tiny brass screw placed correctly in the parts tray?\n"
-            "<<assistant>>\n"
-            "Is the tiny brass screw kept in the parts tray?\n"
-            "<<user>>\n"
-            "Object: blue mug\n"
-            "Place: top rack, left\n"
-            "Reword: Is the blue mug placed correctly on the top rack, left?\n"
-        ),
     ),
     (
         "phrase_location.j2",
@@ -821,42 +729,18 @@ GOLDEN_PROMPTS = [
             "object": "blue mug",
             "draft": "Where should the blue mug go?",
         },
-        (
-            "<<system>>\n"
-            "You reword a robot's question for the person it helps to tidy up. Keep the "
-            "same object and do not suggest any place. Reply with one short question.\n"
-            "<<user>>\n"
-            "Object: orange steel hammer\n"
-            "Reword: Where should the orange steel hammer go?\n"
-            "<<assistant>>\n"
-            "Where would you like me to put the orange steel hammer?\n"
-            "<<user>>\n"
-            "Object: thick paperback novel\n"
-            "Reword: Where should the thick paperback novel go?\n"
-            "<<assistant>>\n"
-            "Where does the thick paperback novel belong?\n"
-            "<<user>>\n"
-            "Object: tiny brass screw\n"
-            "Reword: Where should the tiny brass screw go?\n"
-            "<<assistant>>\n"
-            "Where should I put the tiny brass screw?\n"
-            "<<user>>\n"
-            "Object: blue mug\n"
-            "Reword: Where should the blue mug go?\n"
-        ),
     ),
 ]
-# END GOLDEN PROMPTS
 
 
-@pytest.mark.parametrize(("name", "variables", "expected"), GOLDEN_PROMPTS)
-def test_prompt_template_golden(name: str, variables: dict[str, str], expected: str) -> None:
-    assert render(name, **variables) == expected
+@pytest.mark.parametrize(("name", "variables"), GOLDEN_PROMPTS)
+def test_prompt_template_golden(name: str, variables: dict[str, str]) -> None:
+    assert_golden(f"prompts/{name.removesuffix('.j2')}.txt", render(name, **variables))
 
 
 def test_every_phrasing_template_has_a_golden_render() -> None:
     phrasing = {n for n in template_names() if n.startswith("phrase_")}
-    assert phrasing == {name for name, _, _ in GOLDEN_PROMPTS}
+    assert phrasing == {name for name, _ in GOLDEN_PROMPTS}
 
 
 def test_prompt_splits_into_a_cached_prefix_and_this_question(dishwasher: Domain) -> None:
