@@ -90,6 +90,7 @@ class _Case(BaseModel):
     model_config = ConfigDict(extra="forbid")
     id: str
     domain: str
+    category: str | None = None  # what makes the answer hard ("synonym", "complement", ...)
     object: _Object
     question: _Question
     answer: str
@@ -145,9 +146,11 @@ def _expected(e: _Expected) -> dict[str, Any]:
 def load_cases(path: Path, domain_dirs: Sequence[Path] = ()) -> list[EvalCase]:
     """Parse and validate every line; errors name the file and the line.
 
-    A case's domain is loaded by name (shipped, or from `domain_dirs`) for its feature values;
-    a domain that cannot be found leaves the parser only the object's own values.
+    A case's domain is loaded by name (shipped, from `domain_dirs`, or from the `domains/` folder
+    beside the dataset) for its feature values; a domain that cannot be found leaves the parser
+    only the object's own values.
     """
+    domain_dirs = (*domain_dirs, path.parent / "domains")
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except OSError as exc:
