@@ -8,20 +8,36 @@ See evals/datasets/README.md for what each file measures.
 from __future__ import annotations
 
 import json
+import re
 from collections import Counter
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import pytest
 
-from inference.domain import Domain, load_domain
+from evals.parse_eval import load_cases as load_eval_cases
+from inference.domain import Domain, load_domain, shipped_domain_names
 from tests.paths import ROOT
 
 DATASETS = ROOT / "evals" / "datasets"
-FILES = ("handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl")
-MINIMUM = {"handwritten.jsonl": 300, "adversarial.jsonl": 120, "hostile.jsonl": 220}
+# The held-out domains of unseen.jsonl: files in the shipped domain format, never shipped.
+HELD_OUT_DOMAINS = DATASETS / "domains"
+FILES = ("handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl", "unseen.jsonl")
+MINIMUM = {
+    "handwritten.jsonl": 300,
+    "adversarial.jsonl": 170,
+    "hostile.jsonl": 220,
+    "unseen.jsonl": 240,
+}
 
 CASE_KEYS = {"id", "domain", "object", "question", "answer", "expected"}
+# Optional per-case tag: what makes the answer hard (see evals/datasets/README.md).
+CATEGORIES = {
+    "plain", "synonym", "value-word", "location-phrase", "negation", "double-negation",
+    "complement", "self-correction", "two-part", "none-all", "hedge", "typo", "rambling",
+    "non-english", "incidental", "dismissed", "no-answer", "needs-context",
+}  # fmt: skip
 QUESTION_KEYS = {"features": {"kind", "features"}, "confirm": {"kind", "text"},
                  "location": {"kind", "locations"}}  # fmt: skip
 # Which kind of expected label each question kind admits, besides {"unclear": true}.
@@ -55,7 +71,7 @@ def load_cases(filename: str) -> tuple[dict[str, Any], ...]:
 
 @cache
 def domain(name: str) -> Domain:
-    return load_domain(name)
+    return load_domain(name, extra_dirs=(HELD_OUT_DOMAINS,))
 
 
 def _where(filename: str, case: dict[str, Any]) -> str:
@@ -72,7 +88,9 @@ def test_file_parses_and_meets_minimum_count(filename: str) -> None:
 def test_every_case_has_the_schema(filename: str) -> None:
     for case in load_cases(filename):
         where = _where(filename, case)
-        assert set(case) == CASE_KEYS, f"{where}: keys {sorted(case)}"
+        assert CASE_KEYS <= set(case) <= CASE_KEYS | {"category"}, f"{where}: keys {sorted(case)}"
+        if "category" in case:
+            assert case["category"] in CATEGORIES, f"{where}: category {case['category']!r}"
         assert isinstance(case["id"], str) and case["id"], where
         assert isinstance(case["domain"], str), where
         assert isinstance(case["answer"], str), f"{where}: answer must be a string"
@@ -201,3 +219,149 @@ def test_hostile_cases_all_expect_unclear() -> None:
     assert len({case["answer"] for case in cases}) == len(cases), "repeated hostile answer"
     assert any(len(case["answer"]) >= 10_000 for case in cases), "no oversized answer"
     assert any(any(ord(ch) < 0x20 for ch in case["answer"]) for case in cases), "no control chars"
+
+
+# ---------------------------------------------------------------- unseen.jsonl: held-out domains
+
+# The hard answer types the issue names; each must be represented in unseen.jsonl.
+UNSEEN_REQUIRED_CATEGORIES = (
+    "synonym", "value-word", "location-phrase", "negation", "double-negation", "complement",
+    "self-correction", "two-part", "none-all", "hedge", "typo", "rambling", "non-english",
+    "incidental",
+)  # fmt: skip
+
+# Where the parser's own vocabulary lives: none of the held-out concepts may appear there. Globs,
+# so that the check follows the lexicon when it moves into a data file (dialogue/vocabulary*).
+PARSER_VOCABULARY_GLOBS = (
+    "dialogue/lexicon.py",
+    "dialogue/vocabulary*",
+    "dialogue/**/vocabulary*",
+    "prompts/*.j2",
+    "evals/synth_answers.py",
+    "dialogue/parse_training*",
+    "inference/domains/*.json",
+)
+
+
+def _held_out_domain_files() -> list[Path]:
+    return sorted(HELD_OUT_DOMAINS.glob("*.json"))
+
+
+def _concepts() -> dict[str, dict[str, list[str]]]:
+    raw = json.loads((DATASETS / "unseen_concepts.json").read_text(encoding="utf-8"))
+    return {k: v for k, v in raw.items() if not k.startswith("_")}
+
+
+def _parser_vocabulary_files() -> list[Path]:
+    found: set[Path] = set()
+    for pattern in PARSER_VOCABULARY_GLOBS:
+        for path in ROOT.glob(pattern):
+            if path.is_dir():  # a vocabulary folder: every file in it
+                found.update(p for p in path.rglob("*") if p.is_file())
+            elif path.is_file():
+                found.add(path)
+    return sorted(found)
+
+
+def _term_pattern(term: str) -> re.Pattern[str]:
+    """A whole-word, case-blind match; spaces, hyphens and underscores match each other."""
+    words = [re.escape(w) for w in re.split(r"[\s_-]+", term.strip()) if w]
+    return re.compile(r"(?<![a-z0-9])" + r"[\s_-]+".join(words) + r"(?![a-z0-9])", re.IGNORECASE)
+
+
+def test_term_pattern_matches_whole_words_only() -> None:
+    assert _term_pattern("sun").search("in full Sun.")
+    assert not _term_pattern("sun").search("sunday lunch")
+    assert _term_pattern("pet safe").search('"pet-safe"')
+    assert _term_pattern("use by").search("the use_by date")
+    assert not _term_pattern("dose").search("closed")
+
+
+def test_held_out_domains_are_valid_and_not_shipped() -> None:
+    files = _held_out_domain_files()
+    assert len(files) >= 4, [f.name for f in files]
+    shipped = set(shipped_domain_names())
+    for path in files:
+        dom = load_domain(path)  # the domain's own validation
+        assert dom.name == path.stem, f"{path.name}: name {dom.name!r} differs from the file name"
+        assert dom.name not in shipped, f"{dom.name} is also a shipped domain"
+
+
+def test_unseen_covers_four_held_out_domains_and_every_kind() -> None:
+    cases = load_cases("unseen.jsonl")
+    held_out = {path.stem for path in _held_out_domain_files()}
+    per_domain = Counter(case["domain"] for case in cases)
+    assert len(per_domain) >= 4, per_domain
+    assert set(per_domain) <= held_out, f"domains outside {HELD_OUT_DOMAINS}: {per_domain}"
+    kinds = Counter((case["domain"], case["question"]["kind"]) for case in cases)
+    for name in per_domain:
+        for kind, least in (("features", 25), ("confirm", 12), ("location", 15)):
+            assert kinds[name, kind] >= least, f"only {kinds[name, kind]} {kind} cases for {name}"
+        offered = {loc.id for loc in domain(name).locations}
+        named = {
+            case["expected"]["location"]
+            for case in cases
+            if case["domain"] == name and "location" in case["expected"]
+        }
+        assert named == offered, f"{name}: no case expects {sorted(offered - named)}"
+    unclear = sum(1 for case in cases if case["expected"] == {"unclear": True})
+    assert 0.05 * len(cases) <= unclear <= 0.12 * len(cases), f"{unclear} of {len(cases)}"
+
+
+def test_unseen_cases_are_tagged_with_every_hard_category() -> None:
+    cases = load_cases("unseen.jsonl")
+    untagged = [case["id"] for case in cases if "category" not in case]
+    assert not untagged, untagged
+    counts = Counter(case["category"] for case in cases)
+    for category in UNSEEN_REQUIRED_CATEGORIES:
+        assert counts[category] >= 4, f"only {counts[category]} {category!r} cases"
+    # Non-English answers are read as unclear in this set (the README's rule).
+    for case in cases:
+        if case["category"] in ("non-english", "no-answer", "needs-context"):
+            assert case["expected"] == {"unclear": True}, case["id"]
+
+
+def test_unseen_answers_are_all_different() -> None:
+    answers = Counter(
+        " ".join(case["answer"].casefold().split()) for case in load_cases("unseen.jsonl")
+    )
+    assert not [a for a, n in answers.items() if n > 1]
+
+
+def test_every_held_out_feature_lists_its_concept_words() -> None:
+    concepts = _concepts()
+    for path in _held_out_domain_files():
+        dom = load_domain(path)
+        assert dom.name in concepts, f"unseen_concepts.json has no entry for {dom.name}"
+        assert set(concepts[dom.name]) == set(dom.feature_names), dom.name
+        for feature, words in concepts[dom.name].items():
+            assert feature in words, f"{dom.name}.{feature}: the list must hold the name itself"
+            assert len(words) >= 3, f"{dom.name}.{feature}: only {words}"
+
+
+def test_no_held_out_concept_is_in_the_parser_vocabulary() -> None:
+    """The held-out guarantee: the new domains' features are concepts the parser was never given."""
+    files = _parser_vocabulary_files()
+    names = {path.relative_to(ROOT).as_posix() for path in files}
+    assert any(n.startswith("prompts/") for n in names), "no prompt templates found"
+    assert "evals/synth_answers.py" in names or any("parse_training" in n for n in names)
+    assert any("lexicon" in n or "vocabulary" in n for n in names), "no lexicon found"
+    texts = {path: path.read_text(encoding="utf-8") for path in files}
+    hits = [
+        f"{domain_name}.{feature}: {term!r} in {path.relative_to(ROOT)}"
+        for domain_name, features in _concepts().items()
+        for feature, terms in features.items()
+        for term in terms
+        for path, text in texts.items()
+        if _term_pattern(term).search(text)
+    ]
+    assert not hits, "\n".join(hits)
+
+
+def test_the_eval_loader_finds_the_held_out_domains() -> None:
+    cases = load_eval_cases(DATASETS / "unseen.jsonl")
+    for case in cases:
+        dom = domain(case.domain)
+        assert dict(case.context.locations) == {loc.id: loc.label for loc in dom.locations}
+        values = {f.name: f.values for f in dom.features}
+        assert dict(case.context.feature_values) == values, case.id
