@@ -233,12 +233,12 @@ UNSEEN_REQUIRED_CATEGORIES = (
 # Where the parser's own vocabulary lives: none of the held-out concepts may appear there. Globs,
 # so that the check follows the lexicon when it moves into a data file (dialogue/vocabulary*).
 PARSER_VOCABULARY_GLOBS = (
-    "dialogue/lexicon.py",
+    "dialogue/lexicon.*",
     "dialogue/vocabulary*",
     "dialogue/**/vocabulary*",
     "prompts/*.j2",
-    "evals/synth_answers.py",
-    "dialogue/parse_training*",
+    # the generators of training and calibration answers, wherever training code lives
+    "dialogue/parsing/training",
     "inference/domains/*.json",
 )
 
@@ -344,8 +344,8 @@ def test_no_held_out_concept_is_in_the_parser_vocabulary() -> None:
     files = _parser_vocabulary_files()
     names = {path.relative_to(ROOT).as_posix() for path in files}
     assert any(n.startswith("prompts/") for n in names), "no prompt templates found"
-    assert "evals/synth_answers.py" in names or any("parse_training" in n for n in names)
-    assert any("lexicon" in n or "vocabulary" in n for n in names), "no lexicon found"
+    assert any(n.startswith("dialogue/parsing/training/") for n in names), "no generator found"
+    assert "dialogue/lexicon.toml" in names, "no lexicon found"
     texts = {path: path.read_text(encoding="utf-8") for path in files}
     hits = [
         f"{domain_name}.{feature}: {term!r} in {path.relative_to(ROOT)}"

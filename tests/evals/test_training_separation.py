@@ -9,7 +9,13 @@ import numpy as np
 from dialogue.parsing.training.synth import generate
 from tests.paths import ROOT
 
-EVAL_FILES = ["handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl"]
+EVAL_FILES = sorted(p.name for p in (ROOT / "evals" / "datasets").glob("*.jsonl"))
+
+
+def test_every_eval_set_is_checked():
+    assert {"handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl", "unseen.jsonl"} <= set(
+        EVAL_FILES
+    )
 
 
 def norm(text: str) -> str:
