@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from .answers import evidence_loglik, resolve_object
 from .domain import Domain, DomainObject
-from .evidence import Evidence, UserModel
+from .evidence import Evidence, Question, UserModel
 from .latent import AllIn, Latent, LocationOf
 
 FloatArray = npt.NDArray[np.float64]
@@ -76,6 +76,22 @@ class Belief(ABC):
             o.name: dict(zip(ids, row.tolist(), strict=True))
             for o, row in zip(chosen, table, strict=True)
         }
+
+    def absorbable(self, questions: Sequence[Question]) -> npt.NDArray[np.bool_]:
+        """Whether the engine absorbs an answer to each question exactly, within its budget.
+
+        The question ranking offers only these. An answer to another question is still absorbed,
+        approximately, with the error reported by `dropped_mass_bound`.
+        """
+        return np.ones(len(questions), dtype=bool)
+
+    def dropped_mass_bound(self) -> float:
+        """Upper bound on the posterior mass this belief dropped to stay within its budget.
+
+        It bounds the total-variation distance to the exact posterior, so every predictive
+        probability is off by at most this much. 0.0 means the belief is exact.
+        """
+        return 0.0
 
     # -- the public surface built on those
 

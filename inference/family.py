@@ -6,10 +6,12 @@ about one object touches one leaf per subset, so the evidence factorises per lea
 is P(S | D) times independent per-leaf location posteriors.
 
 Answers to hypothesis questions ("do all glass items go on the top rack?") couple several leaves.
-Their likelihood a * [all in G] + b * (1 - [all in G]) is kept exactly as a mixture of
-*components*: each component restricts some leaves to a location set, and the components of one
-subset partition the hypothesis space (the false branch is split into the disjoint events "the
-first leaf outside G is leaf i"), so posteriors and entropies stay exact and cheap.
+They are kept exactly as a mixture of disjoint components per subset (`_mixture`), within a stated
+budget per subset. `absorbable` tells the question ranking which answers fit it. An answer that
+does not fit is still absorbed: the least probable components are dropped first, and the belief
+carries a computed upper bound on the posterior mass dropped (`dropped_mass_bound`), which bounds
+the total-variation distance to the exact posterior. While nothing was dropped the bound is 0 and
+the belief is exact.
 """
 
 from __future__ import annotations
@@ -21,17 +23,16 @@ from itertools import combinations
 from typing import Self
 
 import numpy as np
+import numpy.typing as npt
 
+from . import _mixture as mix
+from ._mixture import Block, BlockEvidence, BlockStats
+from .answers import question_latent
 from .belief import Belief, FloatArray, entropy_of, log_normalize
 from .compiled import IntArray
 from .domain import Domain, DomainObject, Leaf, Node, Split, TreeFamily
-from .evidence import UserModel
+from .evidence import HypothesisQuestion, Question, UserModel
 from .latent import AllIn, Latent, LocationOf, RelevantFeatures
-
-# (log weight, ((global leaf index, allowed-location bitmask), ...) sorted by leaf)
-Component = tuple[float, tuple[tuple[int, int], ...]]
-_UNRESTRICTED: tuple[Component, ...] = ((0.0, ()),)
-MAX_COMPONENTS = 20_000
 
 
 class FamilyStructure:
@@ -86,6 +87,12 @@ class FamilyStructure:
         self._leaf_cache[obj.features] = leaves
         return leaves
 
+    def leaves_of_many(self, objs: Sequence[DomainObject]) -> IntArray:
+        """(objects, subsets) global leaf indices."""
+        if not objs:
+            return np.zeros((0, len(self.subsets)), dtype=np.int64)
+        return np.stack([self.leaves_of(o) for o in objs])
+
     def log_hypothesis_count(self) -> float:
         return float(np.logaddexp.reduce(self.log_tree_counts))
 
@@ -98,7 +105,8 @@ class FamilyBelief(Belief):
         structure: FamilyStructure | None = None,
         leaf_loglik: FloatArray | None = None,
         subset_loglik: FloatArray | None = None,
-        components: tuple[tuple[Component, ...], ...] | None = None,
+        blocks: tuple[Block, ...] | None = None,
+        ghosts: tuple[Block, ...] | None = None,
     ) -> None:
         super().__init__(domain, user_model)
         self.structure = structure or FamilyStructure(domain)
@@ -107,14 +115,20 @@ class FamilyBelief(Belief):
             np.zeros((s.total_leaves, s.n_locations)) if leaf_loglik is None else leaf_loglik
         )
         self.subset_loglik = np.zeros(len(s.subsets)) if subset_loglik is None else subset_loglik
-        self.components = components or (_UNRESTRICTED,) * len(s.subsets)
-        self.coupled = any(c != _UNRESTRICTED for c in self.components)
+        self.blocks = blocks or (mix.unrestricted(s.n_locations),) * len(s.subsets)
+        # Per subset, components dropped to stay within the budget. They still take every
+        # per-leaf likelihood exactly, and each hypothesis answer's largest likelihood as an upper
+        # bound, so their mass bounds the posterior mass dropped (`dropped_mass_bound`).
+        self.ghosts = ghosts
+        self.coupled = any(b.restricted for b in self.blocks)
 
     # -- derived quantities, computed once per belief
 
     @cached_property
     def _leaf_log_norm(self) -> FloatArray:
-        return np.asarray(np.logaddexp.reduce(self.leaf_loglik, axis=1), dtype=np.float64)
+        top = self.leaf_loglik.max(axis=1)
+        total = np.log(np.exp(self.leaf_loglik - top[:, None]).sum(axis=1))
+        return np.asarray(top + total, dtype=np.float64)
 
     @cached_property
     def leaf_probabilities(self) -> FloatArray:
@@ -122,43 +136,49 @@ class FamilyBelief(Belief):
         p = np.exp(self.leaf_loglik - self._leaf_log_norm[:, None])
         return np.asarray(p / p.sum(axis=1, keepdims=True), dtype=np.float64)
 
-    def _restricted_mass(self, leaf: int, mask: int) -> float:
-        row = self.leaf_probabilities[leaf]
-        return float(sum(row[i] for i in range(len(row)) if mask >> i & 1))
+    @cached_property
+    def _evidence(self) -> tuple[BlockEvidence | None, ...]:
+        p = self.leaf_probabilities
+        return tuple(mix.block_evidence(b, p) if b.restricted else None for b in self.blocks)
 
     @cached_property
-    def _component_log_evidence(self) -> tuple[FloatArray, ...]:
-        """Per subset, the log evidence of each component relative to the unrestricted model."""
-        out = []
-        for comps in self.components:
-            values = []
-            for logw, restrictions in comps:
-                total = logw
-                for leaf, mask in restrictions:
-                    mass = self._restricted_mass(leaf, mask)
-                    total += math.log(mass) if mass > 0 else -math.inf
-                values.append(total)
-            out.append(np.asarray(values, dtype=np.float64))
-        return tuple(out)
+    def _stats(self) -> tuple[BlockStats | None, ...]:
+        p = self.leaf_probabilities
+        return tuple(
+            None if ev is None else mix.block_stats(b, ev, p)
+            for b, ev in zip(self.blocks, self._evidence, strict=True)
+        )
 
     @cached_property
-    def _responsibilities(self) -> tuple[FloatArray, ...]:
-        out = []
-        for values in self._component_log_evidence:
-            r = np.exp(values - np.logaddexp.reduce(values))
-            out.append(r / r.sum())
-        return tuple(out)
+    def marginal_leaf_probabilities(self) -> FloatArray:
+        """Per-leaf location posterior given the subset, coupled answers included."""
+        if not self.coupled:
+            return self.leaf_probabilities
+        out = self.leaf_probabilities.copy()
+        for block, stats in zip(self.blocks, self._stats, strict=True):
+            if stats is not None:
+                out[block.touched] = stats.marginals
+        return out
 
     @cached_property
-    def log_subset_posterior(self) -> FloatArray:
+    def _log_base(self) -> FloatArray:
+        """log P(per-leaf and feature evidence, subset k), before any hypothesis answer."""
         s = self.structure
         log_l = math.log(s.n_locations)
         leaf_evidence = np.bincount(
             s.segment, weights=self._leaf_log_norm - log_l, minlength=len(s.subsets)
         )
-        mix = np.asarray([np.logaddexp.reduce(v) for v in self._component_log_evidence])
-        logw = s.log_prior_subsets + self.subset_loglik + leaf_evidence + mix
-        return log_normalize(logw)
+        return np.asarray(s.log_prior_subsets + self.subset_loglik + leaf_evidence, np.float64)
+
+    @cached_property
+    def _log_joint(self) -> FloatArray:
+        """log P(evidence, subset k) for every subset, over the components kept."""
+        mixes = np.asarray([self._block_log_mix(k) for k in range(len(self.blocks))])
+        return np.asarray(self._log_base + mixes, dtype=np.float64)
+
+    @cached_property
+    def log_subset_posterior(self) -> FloatArray:
+        return log_normalize(self._log_joint)
 
     @cached_property
     def subset_posterior_array(self) -> FloatArray:
@@ -173,26 +193,34 @@ class FamilyBelief(Belief):
             for subset, p in zip(self.structure.subsets, self.subset_posterior_array, strict=True)
         }
 
+    @cached_property
+    def _log_dropped(self) -> float:
+        """log of an upper bound on P(evidence, hypotheses dropped)."""
+        if self.ghosts is None:
+            return -math.inf
+        p = self.leaf_probabilities
+        parts = [
+            float(self._log_base[k]) + float(np.logaddexp.reduce(mix.log_evidence(g, p)[0]))
+            for k, g in enumerate(self.ghosts)
+            if g.size
+        ]
+        return float(np.logaddexp.reduce(np.asarray(parts))) if parts else -math.inf
+
+    def dropped_mass_bound(self) -> float:
+        if self._log_dropped == -math.inf:
+            return 0.0
+        kept = float(np.logaddexp.reduce(self._log_joint))
+        return float(1.0 / (1.0 + math.exp(min(700.0, kept - self._log_dropped))))
+
+    def mixture_size(self) -> int:
+        """Components kept over all subsets (one per unrestricted subset)."""
+        return sum(b.size for b in self.blocks)
+
     # -- the engine interface
 
     def _leaf_distribution(self, k: int, leaf: int) -> FloatArray:
         """Location posterior of one leaf given subset k, coupled answers included."""
-        base = self.leaf_probabilities[leaf]
-        comps = self.components[k]
-        if comps == _UNRESTRICTED:
-            return np.asarray(base, dtype=np.float64)
-        out = np.zeros_like(base)
-        for r, (_, restrictions) in zip(self._responsibilities[k], comps, strict=True):
-            mask = dict(restrictions).get(leaf)
-            if mask is None:
-                out += r * base
-            else:
-                allowed = (mask >> np.arange(len(base))) & 1 == 1
-                row = np.where(allowed, base, 0.0)
-                total = row.sum()
-                if total > 0:
-                    out += r * row / total
-        return np.asarray(out, dtype=np.float64)
+        return np.asarray(self.marginal_leaf_probabilities[leaf], dtype=np.float64)
 
     def predict(self, latent: Latent) -> FloatArray:
         s = self.structure
@@ -203,81 +231,100 @@ class FamilyBelief(Belief):
             ).astype(np.float64)
         if isinstance(latent, LocationOf):
             leaves = s.leaves_of(latent.obj)
-            if not self.coupled:
-                return np.asarray(post @ self.leaf_probabilities[leaves], dtype=np.float64)
-            rows = np.stack(
-                [self._leaf_distribution(k, int(leaf)) for k, leaf in enumerate(leaves)]
-            )
-            return np.asarray(post @ rows, dtype=np.float64)
+            return np.asarray(post @ self.marginal_leaf_probabilities[leaves], dtype=np.float64)
         p_true = float(self.predict_all_in([latent.objs], [latent.location_mask])[0, 0])
         return np.asarray([1.0 - p_true, p_true])
 
     def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
-        if self.coupled or not objs:
+        if not objs:
             return super().location_table(objs)
-        leaves = np.stack([self.structure.leaves_of(o) for o in objs])  # (n, S)
+        leaves = self.structure.leaves_of_many(objs)  # (n, S)
         return np.asarray(
-            np.einsum("s,nsl->nl", self.subset_posterior_array, self.leaf_probabilities[leaves]),
+            np.einsum(
+                "s,nsl->nl", self.subset_posterior_array, self.marginal_leaf_probabilities[leaves]
+            ),
             dtype=np.float64,
         )
 
-    def _p_all_in_subset(self, k: int, leaves: Sequence[int], mask: int) -> float:
-        """P(every leaf in `leaves` takes a location in `mask` | subset k)."""
-        locs = np.arange(self.structure.n_locations)
-        in_g = (mask >> locs) & 1 == 1
-        total = 0.0
-        for r, (_, restrictions) in zip(self._responsibilities[k], self.components[k], strict=True):
-            allowed = dict(restrictions)
-            prob = r
-            for leaf in leaves:
-                row = self.leaf_probabilities[leaf]
-                m = allowed.get(leaf)
-                if m is not None:
-                    row = np.where((m >> locs) & 1 == 1, row, 0.0)
-                    denom = row.sum()
-                    row = row / denom if denom > 0 else row
-                prob *= float(row[in_g].sum())
-            total += prob
-        return total
+    def _group_leaves(
+        self, groups: Sequence[tuple[DomainObject, ...]]
+    ) -> tuple[IntArray, IntArray, IntArray]:
+        """Distinct (group, subset, leaf) triples, sorted by group then subset."""
+        s = self.structure
+        n_s = len(s.subsets)
+        parts = [s.leaves_of_many(g) for g in groups]
+        group_of = np.repeat(np.arange(len(groups)), [p.shape[0] for p in parts])
+        leaves = np.concatenate(parts) if parts else np.zeros((0, n_s), dtype=np.int64)
+        rows = (group_of[:, None] * n_s + np.arange(n_s)[None, :]).ravel()
+        keys = np.unique(rows * s.total_leaves + leaves.ravel())
+        row, leaf = np.divmod(keys, s.total_leaves)
+        return row // n_s, row % n_s, leaf
 
     def predict_all_in(
         self, groups: Sequence[tuple[DomainObject, ...]], location_masks: Sequence[int]
     ) -> FloatArray:
         s = self.structure
-        post = self.subset_posterior_array
-        if self.coupled:
-            out = np.zeros((len(groups), len(location_masks)))
-            for i, group in enumerate(groups):
-                leaf_sets = self._distinct_leaves(group)
-                for j, mask in enumerate(location_masks):
-                    out[i, j] = sum(
-                        post[k] * self._p_all_in_subset(k, leaf_sets[k], mask)
-                        for k in range(len(s.subsets))
-                    )
-            return out
+        n_s, n_g = len(s.subsets), len(groups)
+        if n_g == 0 or not location_masks:
+            return np.zeros((n_g, len(location_masks)))
+        group, subset, leaf = self._group_leaves(groups)
         locs = np.arange(s.n_locations)
         masks = np.asarray([(m >> locs) & 1 for m in location_masks], dtype=np.float64)
+        p_in = self.leaf_probabilities @ masks.T  # (leaves, masks)
+        touched = np.zeros(s.total_leaves, dtype=bool)
+        for block in self.blocks:
+            touched[block.touched] = True
+        free = ~touched[leaf]
         with np.errstate(divide="ignore"):
-            log_in = np.log(self.leaf_probabilities @ masks.T)  # (leaves, masks)
-        # selection[i*S + k, leaf] = 1 when a member of group i falls in that leaf under k
-        n_s = len(s.subsets)
-        selection = np.zeros((len(groups) * n_s, s.total_leaves))
-        for i, group in enumerate(groups):
-            for obj in group:
-                selection[i * n_s + np.arange(n_s), s.leaves_of(obj)] = 1.0
-        finite = np.where(np.isfinite(log_in), log_in, 0.0)
-        impossible = (selection @ (~np.isfinite(log_in)).astype(np.float64)) > 0
-        log_all = np.where(impossible, -np.inf, selection @ finite)
-        per_subset = np.exp(log_all).reshape(len(groups), n_s, len(location_masks))
-        return np.asarray(np.einsum("k,gkm->gm", post, per_subset), dtype=np.float64)
+            log_in = np.log(p_in[leaf[free]])
+        row = (group * n_s + subset)[free]
+        finite = np.zeros((n_g * n_s, len(location_masks)))
+        impossible = np.zeros_like(finite)
+        np.add.at(finite, row, np.where(np.isfinite(log_in), log_in, 0.0))
+        np.add.at(impossible, row, (~np.isfinite(log_in)).astype(np.float64))
+        per_subset = np.where(impossible > 0, 0.0, np.exp(finite)).reshape(n_g, n_s, -1)
+        for k, (block, ev) in enumerate(zip(self.blocks, self._evidence, strict=True)):
+            if ev is None:
+                continue
+            in_k = ~free & (subset == k)
+            selection = np.zeros((n_g, block.touched.shape[0]))
+            selection[group[in_k], np.searchsorted(block.touched, leaf[in_k])] = 1.0
+            for j, m in enumerate(location_masks):
+                per_subset[:, k, j] *= mix.block_all_in(
+                    block, ev, self.leaf_probabilities, selection, m
+                )
+        return np.asarray(
+            np.einsum("k,gkm->gm", self.subset_posterior_array, per_subset), dtype=np.float64
+        )
 
-    def _distinct_leaves(self, objs: Sequence[DomainObject]) -> list[list[int]]:
-        s = self.structure
-        per_subset: list[set[int]] = [set() for _ in s.subsets]
-        for obj in objs:
-            for k, leaf in enumerate(s.leaves_of(obj)):
-                per_subset[k].add(int(leaf))
-        return [sorted(x) for x in per_subset]
+    def _distinct_leaves(self, objs: Sequence[DomainObject]) -> list[IntArray]:
+        leaves = self.structure.leaves_of_many(objs)
+        return [np.unique(leaves[:, k]) for k in range(leaves.shape[1])]
+
+    def absorbable(self, questions: Sequence[Question]) -> npt.NDArray[np.bool_]:
+        out = np.ones(len(questions), dtype=bool)
+        memo: dict[tuple[tuple[str, ...], tuple[str, ...]], bool] = {}
+        for i, q in enumerate(questions):
+            if not isinstance(q, HypothesisQuestion):
+                continue
+            key = (q.covers, q.locations)
+            if key not in memo:
+                latent = question_latent(self.domain, q)
+                assert isinstance(latent, AllIn)
+                memo[key] = self.can_absorb(latent)
+            out[i] = memo[key]
+        return out
+
+    def can_absorb(self, latent: AllIn) -> bool:
+        """Whether an answer about `latent` stays exact within the budget (see `_mixture`)."""
+        all_mask = (1 << self.structure.n_locations) - 1
+        inside = latent.location_mask & all_mask
+        if not self.coupled and 1 + len(latent.objs) <= mix.capacity(len(latent.objs)):
+            return True  # one component per subset, at most one leaf per covered object
+        return all(
+            mix.fits(block, leaves, inside, all_mask)
+            for block, leaves in zip(self.blocks, self._distinct_leaves(latent.objs), strict=True)
+        )
 
     def update(self, latent: Latent, loglik: FloatArray) -> Self:
         s = self.structure
@@ -288,45 +335,68 @@ class FamilyBelief(Belief):
             leaf_loglik = self.leaf_loglik.copy()
             leaf_loglik[s.leaves_of(latent.obj)] += loglik
             return self._replace(leaf_loglik=leaf_loglik)
-        return self._replace(components=self._split_components(latent, loglik))
+        return self._split(latent, loglik)
 
-    def _split_components(
-        self, latent: AllIn, loglik: FloatArray
-    ) -> tuple[tuple[Component, ...], ...]:
+    def _split(self, latent: AllIn, loglik: FloatArray) -> Self:
+        """Every subset's block after the answer. Past the budget the least probable components
+        are dropped first, into the ghosts; ghosts take the answer's largest likelihood."""
         log_false, log_true = float(loglik[0]), float(loglik[1])
         all_mask = (1 << self.structure.n_locations) - 1
-        inside, outside = latent.location_mask & all_mask, all_mask & ~latent.location_mask
-        out = []
-        for comps, leaves in zip(self.components, self._distinct_leaves(latent.objs), strict=True):
-            merged: dict[tuple[tuple[int, int], ...], float] = {}
-            for logw, restrictions in comps:
-                # true branch: every leaf inside; false branch i: leaves before i inside, i out.
-                branches = [(log_true, [(leaf, inside) for leaf in leaves])]
-                branches += [
-                    (log_false, [(leaf, inside) for leaf in leaves[:i]] + [(leaves[i], outside)])
-                    for i in range(len(leaves))
-                ]
-                for log_lik, extra in branches:
-                    combined = dict(restrictions)
-                    for leaf, mask in extra:
-                        combined[leaf] = combined.get(leaf, all_mask) & mask
-                    if any(m == 0 for m in combined.values()):
-                        continue  # an empty location set: this part has probability zero
-                    key = tuple(sorted(combined.items()))
-                    value = logw + log_lik
-                    merged[key] = (
-                        float(np.logaddexp(merged[key], value)) if key in merged else value
-                    )
-            if len(merged) > MAX_COMPONENTS:
-                raise OverflowError(f"more than {MAX_COMPONENTS} mixture components in one subset")
-            out.append(tuple((w, key) for key, w in merged.items()))
-        return tuple(out)
+        inside = latent.location_mask & all_mask
+        p = self.leaf_probabilities
+        blocks, ghosts = [], []
+        empty = mix.empty(self.structure.n_locations)
+        for k, (block, leaves) in enumerate(
+            zip(self.blocks, self._distinct_leaves(latent.objs), strict=True)
+        ):
+            ghost = empty if self.ghosts is None else self.ghosts[k]
+            if ghost.size:
+                bound = mix.ghost_factor(ghost, leaves, inside, all_mask, log_true, log_false)
+                ghost = mix.Block(ghost.touched, ghost.masks, ghost.logw + bound)
+            if mix.fits(block, leaves, inside, all_mask):
+                blocks.append(mix.split(block, leaves, inside, all_mask, log_true, log_false))
+                ghosts.append(ghost)
+                continue
+            cap = mix.capacity(np.union1d(block.touched, leaves).shape[0])
+            # Keep the components most probable after the answer (their children partition them).
+            after = self._component_log_evidence(k) + mix.log_answer_factor(
+                block, p, leaves, inside, all_mask, log_true, log_false
+            )
+            order = np.argsort(-after, kind="stable")
+            counts = mix.split_counts(block, leaves, inside, all_mask)[order]
+            n_keep = max(1, int(np.searchsorted(np.cumsum(counts), cap, side="right")))
+            gone = mix.keep(block, order[n_keep:])
+            gone = mix.Block(
+                gone.touched,
+                gone.masks,
+                gone.logw + mix.ghost_factor(gone, leaves, inside, all_mask, log_true, log_false),
+            )
+            new = mix.split(
+                mix.keep(block, order[:n_keep]), leaves, inside, all_mask, log_true, log_false
+            )
+            if new.size > cap:  # one component alone split past the cap
+                new_order = np.argsort(-mix.log_evidence(new, p)[0], kind="stable")
+                gone = mix.merge_into(gone, mix.keep(new, new_order[cap:]), 2 * cap, all_mask, p)
+                new = mix.keep(new, np.sort(new_order[:cap]))
+            blocks.append(new)
+            ghosts.append(mix.merge_into(ghost, gone, mix.MAX_COMPONENTS, all_mask, p))
+        dropped = any(g.size for g in ghosts)
+        return self._replace(blocks=tuple(blocks), ghosts=tuple(ghosts) if dropped else None)
+
+    def _block_log_mix(self, k: int) -> float:
+        ev = self._evidence[k]
+        return float(self.blocks[k].logw[0]) if ev is None else ev.log_mix
+
+    def _component_log_evidence(self, k: int) -> FloatArray:
+        ev = self._evidence[k]
+        return self.blocks[k].logw.copy() if ev is None else ev.component_log_evidence
 
     def _replace(self, **changes: object) -> Self:
         fields: dict[str, object] = {
             "leaf_loglik": self.leaf_loglik,
             "subset_loglik": self.subset_loglik,
-            "components": self.components,
+            "blocks": self.blocks,
+            "ghosts": self.ghosts,
         }
         fields.update(changes)
         return type(self)(self.domain, self.user_model, self.structure, **fields)  # type: ignore[arg-type]
@@ -337,22 +407,11 @@ class FamilyBelief(Belief):
         with np.errstate(divide="ignore", invalid="ignore"):
             leaf_h = -np.where(p > 0, p * np.log(p), 0.0).sum(axis=1)
         per_subset = np.bincount(s.segment, weights=leaf_h, minlength=len(s.subsets))
+        for k, stats in enumerate(self._stats):
+            if stats is not None:
+                per_subset[k] += stats.entropy
         post = self.subset_posterior_array
-        total = entropy_of(post)
-        for k, comps in enumerate(self.components):
-            h = float(per_subset[k])
-            if comps != _UNRESTRICTED:
-                r = self._responsibilities[k]
-                h = entropy_of(r)
-                for rc, (_, restrictions) in zip(r, comps, strict=True):
-                    hc = float(per_subset[k])
-                    for leaf, mask in restrictions:
-                        row = np.where((mask >> np.arange(s.n_locations)) & 1 == 1, p[leaf], 0.0)
-                        if row.sum() > 0:
-                            hc += entropy_of(row / row.sum()) - float(leaf_h[leaf])
-                    h += float(rc) * hc
-            total += float(post[k]) * h
-        return total
+        return entropy_of(post) + float(post @ per_subset)
 
     def log_hypothesis_count(self) -> float:
         return self.structure.log_hypothesis_count()

@@ -165,7 +165,13 @@ def rank_questions(
     questions: Sequence[Question],
     acquisition: Acquisition = expected_information_gain,
 ) -> list[ScoredQuestion]:
-    """Questions by decreasing score; ties keep the candidate order (feature questions first)."""
+    """Questions by decreasing score; ties keep the candidate order (feature questions first).
+
+    Questions whose answer the engine could not absorb exactly within its budget are left out.
+    """
+    fits = belief.absorbable(questions)
+    if not fits.all():
+        questions = [q for q, ok in zip(questions, fits, strict=True) if ok]
     scores = acquisition(belief, questions)
     order = np.argsort(-scores, kind="stable")
     return [ScoredQuestion(questions[i], float(scores[i])) for i in order]
