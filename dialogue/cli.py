@@ -11,6 +11,13 @@ from pathlib import Path
 from typing import Any
 
 
+def _is_file(text: str) -> bool:
+    try:
+        return Path(text).is_file()
+    except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+        return False
+
+
 def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -18,22 +25,20 @@ def _simulate(args: argparse.Namespace) -> int:
     from inference.simulate import true_tree
 
     domain = inf.load_domain(args.domain)
-    if (
-        isinstance(domain.hypotheses, inf.ExplicitSpace)
-        and not args.true.lstrip().startswith("{")
-        and not Path(args.true).is_file()
-    ):
+    inline = args.true.lstrip().startswith(("{", "["))
+    true_file = not inline and _is_file(args.true)
+    if isinstance(domain.hypotheses, inf.ExplicitSpace) and not inline and not true_file:
         person = true_tree(domain, args.true)
     else:
-        text = (
-            Path(args.true).read_text(encoding="utf-8") if Path(args.true).is_file() else args.true
-        )
+        text = Path(args.true).read_text(encoding="utf-8") if true_file else args.true
         try:
             raw = json.loads(text)
         except json.JSONDecodeError as exc:
             raise inf.DomainError(
                 "--true", f"line {exc.lineno} column {exc.colno}", f"invalid JSON: {exc.msg}"
             ) from exc
+        except RecursionError:
+            raise inf.DomainError("--true", "", "JSON nested too deeply to be a tree") from None
         person = inf.SimulatedPerson(inf.parse_tree(domain, raw, source="--true"))
     model = inf.UserModel(
         beta=args.beta, alpha=args.alpha, feature_likelihood=args.feature_likelihood
@@ -42,7 +47,7 @@ def _simulate(args: argparse.Namespace) -> int:
     trace = inf.run_episode(
         domain, person, policy, np.random.default_rng(args.seed), user_model=model
     )
-    Path(args.out).write_text(json.dumps(trace.to_json(), indent=2) + "\n", encoding="utf-8")
+    trace.write_json(args.out)
     print(f"domain {domain.name}, true preference {person.tree.name!r}, policy {policy.name}")
     for i, step in enumerate(trace.steps, 1):
         moved = (

@@ -19,5 +19,6 @@ class EvidenceError(InferenceError):
     """An observation or answer does not fit the domain (unknown object, location, feature...)."""
 
 
-class QuestionError(InferenceError):
-    """A question does not fit the domain or the current scene."""
+class QuestionError(InferenceError, ValueError):
+    """A question does not fit the domain or the current scene (also a ValueError, which
+    callers of `candidate_questions` caught before it existed)."""

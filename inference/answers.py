@@ -41,6 +41,29 @@ def resolve_object(domain: Domain, name: str) -> DomainObject:
         raise EvidenceError(f"unknown object {name!r}; the domain's objects are {known}") from None
 
 
+def check_object(domain: Domain, obj: DomainObject) -> None:
+    """A hand-built object must give one known value for every feature, in domain order."""
+    pairs = obj.features
+    if not isinstance(pairs, tuple) or not all(
+        isinstance(p, tuple) and len(p) == 2 and all(isinstance(x, str) for x in p) for p in pairs
+    ):
+        raise EvidenceError(
+            f"object {obj.name!r}: features must be (name, value) string pairs, got {pairs!r}"
+        )
+    names = tuple(name for name, _ in pairs)
+    if names != domain.feature_names:
+        raise EvidenceError(
+            f"object {obj.name!r} has features {list(names)}; the domain's features are "
+            f"{list(domain.feature_names)}, in that order"
+        )
+    for feature, (name, value) in zip(domain.features, obj.features, strict=True):
+        if value not in feature.values:
+            raise EvidenceError(
+                f"object {obj.name!r} has unknown value {value!r} for feature {name!r}; "
+                f"values are {list(feature.values)}"
+            )
+
+
 def location_index(domain: Domain, location_id: str) -> int:
     ids = domain.location_ids
     if location_id not in ids:

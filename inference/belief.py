@@ -13,7 +13,7 @@ from typing import Self
 import numpy as np
 import numpy.typing as npt
 
-from .answers import evidence_loglik, resolve_object
+from .answers import check_object, evidence_loglik, resolve_object
 from .domain import Domain, DomainObject
 from .evidence import Evidence, Question, UserModel
 from .latent import AllIn, Latent, LocationOf
@@ -109,7 +109,11 @@ class Belief(ABC):
         return belief
 
     def object(self, obj: str | DomainObject) -> DomainObject:
-        return obj if isinstance(obj, DomainObject) else resolve_object(self.domain, obj)
+        """The domain object named `obj`, or `obj` itself once checked against the domain."""
+        if not isinstance(obj, DomainObject):
+            return resolve_object(self.domain, obj)
+        check_object(self.domain, obj)
+        return obj
 
     def location_distribution(self, obj: str | DomainObject) -> dict[str, float]:
         """P(the best location for `obj` is l), for every location l."""

@@ -7,9 +7,11 @@ path inside it and what is wrong, so a person editing a domain file can fix it w
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
+from itertools import combinations
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,7 +25,10 @@ MAX_FEATURES = 6
 MAX_VALUES = 100
 MAX_LOCATIONS = 60
 MAX_OBJECTS = 5_000
-MAX_TREES = 200_000
+# 10^5 trees compile in about 2.5 s and hold about 100 MB; past that the family is the tool.
+MAX_TREES = 100_000
+# Checked before reading, so a huge file is refused at once (10^5 small trees take 16 MB).
+MAX_DOMAIN_BYTES = 32 << 20
 MAX_FAMILY_LEAVES = 2_000_000
 
 
@@ -217,9 +222,20 @@ def load_domain(name_or_path: str | Path, extra_dirs: Sequence[Path] = ()) -> Do
 
 def _load_file(path: Path) -> Domain:
     try:
-        text = path.read_text(encoding="utf-8")
+        size = path.stat().st_size
+        if size > MAX_DOMAIN_BYTES:
+            raise DomainError(
+                str(path), "", f"file is {size} bytes, more than the limit {MAX_DOMAIN_BYTES}"
+            )
+        raw = path.read_bytes()
     except OSError as exc:
         raise DomainError(str(path), "", f"cannot read file: {exc}") from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DomainError(
+            str(path), f"byte {exc.start}", f"not UTF-8 text ({exc.reason}); save it as UTF-8"
+        ) from None
     return parse_domain(_read_json(text, str(path)), source=str(path))
 
 
@@ -230,6 +246,9 @@ def _read_json(text: str, source: str) -> Any:
         raise DomainError(
             source, f"line {exc.lineno} column {exc.colno}", f"invalid JSON: {exc.msg}"
         ) from exc
+    except RecursionError:
+        # Raised inside the decoder, so there is no position; a domain nests a few levels.
+        raise DomainError(source, "", "JSON nested too deeply to be a domain") from None
 
 
 def parse_domain(data: Any, source: str = "<memory>") -> Domain:
@@ -382,12 +401,32 @@ def _parse_hypotheses(
             raise DomainError(
                 source, "hypotheses.prior", f"must be 'uniform' or 'simpler-first', got {prior!r}"
             )
+        leaves = sum(
+            math.prod(len(features[f].values) for f in subset)
+            for size in range(1, k + 1)
+            for subset in combinations(range(len(features)), size)
+        )
+        if leaves > MAX_FAMILY_LEAVES:
+            raise DomainError(
+                source,
+                "hypotheses.max_features",
+                f"the family has {leaves} leaves over its feature subsets, more than "
+                f"{MAX_FAMILY_LEAVES}; lower max_features or use fewer feature values",
+            )
         return TreeFamily(k, prior)
     _only_keys(entry, {"trees"}, source, "hypotheses")
     raw_trees = entry.get("trees")
     if not isinstance(raw_trees, list) or not raw_trees:
         raise DomainError(
             source, "hypotheses", "needs a non-empty 'trees' list or a 'family' entry"
+        )
+    if len(raw_trees) > MAX_TREES:
+        # Checked before building anything: compiling is the slow part of a big file.
+        raise DomainError(
+            source,
+            "hypotheses.trees",
+            f"at most {MAX_TREES} trees, got {len(raw_trees)}; use the 'all-trees' family "
+            "for larger spaces",
         )
     trees = []
     names: set[str] = set()

@@ -13,6 +13,7 @@ from itertools import combinations
 
 import numpy as np
 
+from ._errors import QuestionError
 from .answers import location_mask, noise_matrix, question_latent, resolve_object
 from .belief import Belief, FloatArray, binary_entropy, entropy_of
 from .domain import Domain
@@ -38,7 +39,7 @@ class ScoredQuestion:
 def _check_kinds(kinds: Sequence[str]) -> None:
     for kind in kinds:
         if kind not in QUESTION_KINDS:
-            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+            raise QuestionError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
 
 
 def candidate_questions(
@@ -131,6 +132,11 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
         else:
             p_t = belief.predict(question_latent(domain, q))
         if isinstance(q, StateQuestion):
+            if q.location not in domain.location_ids:
+                raise QuestionError(
+                    f"state question about {q.object!r} names unknown location {q.location!r}; "
+                    f"locations are {list(domain.location_ids)}"
+                )
             binary.append((i, float(p_t[domain.location_ids.index(q.location)])))
             continue
         noise = noise_matrix(domain, q, model)

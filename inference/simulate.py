@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,6 +36,7 @@ class Step:
     question_gain: float | None
     answer: Answer | None
     posterior: tuple[tuple[str, float], ...]
+    dropped_mass_bound: float = 0.0  # 0 while the belief is exact (see Belief.dropped_mass_bound)
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,12 +70,31 @@ class Trace:
                     "question_gain": s.question_gain,
                     "answer": None if s.answer is None else answer_to_json(s.answer),
                     "posterior": dict(s.posterior),
+                    "dropped_mass_bound": s.dropped_mass_bound,
                 }
                 for s in self.steps
             ],
             "final_posterior": dict(self.final_posterior),
-            "summary": {"corrections": self.corrections, "questions": self.questions},
+            "summary": {
+                "corrections": self.corrections,
+                "questions": self.questions,
+                "dropped_mass_bound": self.final_belief.dropped_mass_bound(),
+            },
         }
+
+    def write_json(self, path: str | Path) -> None:
+        """The trace as JSON, one step per line.
+
+        Same document as `to_json`; `json.dumps` with `indent` falls back to the pure-Python
+        encoder, which spent 0.55 s of a 1.3 s run on 1,000 trees, so each step is encoded
+        compactly by the C encoder instead.
+        """
+        data = self.to_json()
+        steps = data.pop("steps")
+        head = json.dumps(data)[1:-1]
+        body = ",\n".join(json.dumps(step) for step in steps)
+        text = "{" + head + ',\n"steps": [\n' + body + "\n]}\n"
+        Path(path).write_text(text, encoding="utf-8")
 
 
 def posterior_items(belief: Belief) -> tuple[tuple[str, float], ...]:
@@ -118,7 +140,18 @@ def run_episode(
             gain = next(s.gain for s in ranked if s.question == question)
             answer = person.answer(domain, question, rng)
             belief = belief.observe(answer)
-        steps.append(Step(name, robot, human, question, gain, answer, posterior_items(belief)))
+        steps.append(
+            Step(
+                name,
+                robot,
+                human,
+                question,
+                gain,
+                answer,
+                posterior_items(belief),
+                belief.dropped_mass_bound(),
+            )
+        )
     true_name = person.tree.name
     return Trace(domain.name, true_name, policy.name, tuple(steps), posterior_items(belief), belief)
 

@@ -105,6 +105,12 @@ class BeliefOut(BaseModel):
     normalized_entropy: float
     bars: list[BarOut]
     predictive: dict[str, dict[str, float]]
+    dropped_mass_bound: float = Field(
+        0.0,
+        description="0 while the belief is exact; else an upper bound on the posterior mass "
+        "dropped to stay within the engine's budget (total-variation distance to the exact "
+        "posterior)",
+    )
 
 
 class QuestionOut(BaseModel):

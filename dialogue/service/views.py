@@ -56,6 +56,7 @@ def belief_out(session: Session, every_object: bool = False) -> schemas.BeliefOu
         normalized_entropy=session.belief.normalized_entropy(),
         bars=[schemas.BarOut(label=n, probability=p) for n, p in summary["bars"]],
         predictive=predictive,
+        dropped_mass_bound=summary.get("dropped_mass_bound", 0.0),
     )
 
 

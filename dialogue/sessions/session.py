@@ -119,7 +119,13 @@ def belief_summary(belief: inf.Belief, top: int = 50) -> dict[str, Any]:
         kind = "family"
     else:
         raise TypeError(f"unknown belief {type(belief).__name__}")
-    return {"kind": kind, "bars": bars, "entropy": round(belief.entropy(), 9)}
+    return {
+        "kind": kind,
+        "bars": bars,
+        "entropy": round(belief.entropy(), 9),
+        # 0 while exact; else a bound on the total-variation distance to the exact posterior
+        "dropped_mass_bound": belief.dropped_mass_bound(),
+    }
 
 
 class Session:

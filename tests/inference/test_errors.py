@@ -150,3 +150,100 @@ def test_shipped_domains_load_and_round_trip(name):
 
 def test_at_least_three_kinds_of_domain_ship():
     assert {"dishwasher", "pantry", "laundry"} <= set(inf.shipped_domain_names())
+
+
+# ---------------------------------------------------------------- issue 12: no bare Python errors
+
+
+def test_state_question_with_an_unknown_location_is_a_question_error():
+    domain = inf.load_domain("dishwasher")
+    belief = inf.initial_belief(domain)
+    bad = inf.StateQuestion(domain.objects[0].name, "Q9")
+    with pytest.raises(inf.QuestionError, match="unknown location 'Q9'"):
+        inf.rank_questions(belief, [bad])
+    with pytest.raises(inf.QuestionError, match="unknown location 'Q9'"):
+        inf.expected_information_gain(belief, [bad])
+
+
+def test_a_domain_file_that_is_not_utf8_names_the_file(tmp_path):
+    path = tmp_path / "latin1.json"
+    text = json.dumps(small_domain_json()).replace('"small"', '"caf\u00e9"')
+    path.write_bytes(text.encode("latin-1"))
+    with pytest.raises(inf.DomainError, match="latin1.json.*not UTF-8"):
+        inf.load_domain(path)
+
+
+def test_deeply_nested_json_is_a_domain_error(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(inf.DomainError, match="deep.json.*nested too deeply"):
+        inf.load_domain(path)
+
+
+def test_the_cli_prints_a_clean_error_for_deep_json(tmp_path, capsys):
+    from dialogue import cli
+
+    path = tmp_path / "deep.json"
+    path.write_text('{"a":' * 100_000 + "1" + "}" * 100_000)
+    out = str(tmp_path / "t.json")
+    code = cli.main(["simulate", "--domain", str(path), "--true", "x", "--out", out])
+    err = capsys.readouterr().err
+    assert code == 2 and "nested too deeply" in err and "Traceback" not in err
+    code = cli.main(
+        ["simulate", "--domain", "dishwasher-all-trees", "--true", "[" * 100_000, "--out", out]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "--true" in err and "Traceback" not in err
+
+
+def test_a_hand_built_object_with_a_bad_value_is_an_evidence_error():
+    for name in ("dishwasher", "dishwasher-all-trees"):
+        belief = inf.initial_belief(inf.load_domain(name))
+        bad = inf.DomainObject(
+            "odd cup", (("color", "plaid"), ("material", "glass"), ("type", "cup"))
+        )
+        with pytest.raises(inf.EvidenceError, match="'plaid'.*'color'"):
+            belief.location_distribution(bad)
+        missing = inf.DomainObject("odd cup", (("color", "red"),))
+        with pytest.raises(inf.EvidenceError, match="features"):
+            belief.best_location(missing)
+        shaped = inf.DomainObject("odd cup", {"color": "red"})  # type: ignore[arg-type]
+        with pytest.raises(inf.EvidenceError, match="pairs"):
+            belief.location_distribution(shaped)
+
+
+def test_an_unknown_question_kind_is_a_question_error():
+    domain = inf.load_domain("dishwasher")
+    with pytest.raises(inf.QuestionError, match="unknown question kind 'colour'"):
+        inf.candidate_questions(domain, domain.objects[0].name, kinds=("colour",))
+
+
+def test_too_many_trees_are_refused_before_building(monkeypatch, tmp_path):
+    from inference import domain as domain_module
+
+    data = small_domain_json(explicit=[{"name": f"t{i}", "tree": "L0"} for i in range(12)])
+    monkeypatch.setattr(domain_module, "MAX_TREES", 10)
+    with pytest.raises(inf.DomainError, match=r"hypotheses.trees: at most 10 trees, got 12"):
+        inf.parse_domain(data, source="many.json")
+    path = tmp_path / "many.json"
+    path.write_text(json.dumps(data))
+    monkeypatch.setattr(domain_module, "MAX_DOMAIN_BYTES", 100)
+    with pytest.raises(inf.DomainError, match="many.json.*more than the limit 100"):
+        inf.load_domain(path)
+
+
+def test_the_tree_limit_is_the_stated_one():
+    from inference import domain as domain_module
+
+    assert domain_module.MAX_TREES == 100_000
+
+
+def test_a_family_too_big_for_the_leaf_budget_is_refused():
+    data = small_domain_json(n_values=(2, 2))
+    data["features"] = {f"f{i}": [f"v{i}{j}" for j in range(100)] for i in range(4)}
+    data["objects"] = [
+        {"name": "one", "features": {f"f{i}": f"v{i}0" for i in range(4)}},
+    ]
+    data["hypotheses"] = {"family": "all-trees", "max_features": 4}
+    with pytest.raises(inf.DomainError, match="max_features.*leaves"):
+        inf.parse_domain(data, source="wide.json")

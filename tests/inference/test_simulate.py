@@ -163,3 +163,15 @@ def test_follow_up_questions_never_ask_what_the_person_just_showed():
     assert inf.follow_up_questions(domain, obj, names, {}, kinds=("state",)) == []
     with pytest.raises(ValueError, match="unknown question kind 'colour'"):
         inf.follow_up_questions(domain, obj, names, placed, kinds=("colour",))
+
+
+def test_write_json_is_the_same_document_as_to_json(tmp_path):
+    domain = inf.load_domain("dishwasher")
+    trace = inf.run_episode(
+        domain, true_tree(domain, "by colour"), inf.make_policy("always"), np.random.default_rng(1)
+    )
+    path = tmp_path / "trace.json"
+    trace.write_json(path)
+    assert json.loads(path.read_text()) == trace.to_json()
+    assert all(step["dropped_mass_bound"] == 0.0 for step in trace.to_json()["steps"])
+    assert trace.to_json()["summary"]["dropped_mass_bound"] == 0.0
