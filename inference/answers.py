@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ._errors import EvidenceError, QuestionError
+from ._index import domain_index
 from .domain import Domain, DomainObject
 from .evidence import (
     Acceptance,
@@ -34,11 +35,11 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def resolve_object(domain: Domain, name: str) -> DomainObject:
-    try:
-        return domain.object(name)
-    except KeyError:
+    found = domain_index(domain).object(name) if isinstance(name, str) else None
+    if found is None:
         known = ", ".join(repr(o.name) for o in domain.objects)
-        raise EvidenceError(f"unknown object {name!r}; the domain's objects are {known}") from None
+        raise EvidenceError(f"unknown object {name!r}; the domain's objects are {known}")
+    return found
 
 
 def check_object(domain: Domain, obj: DomainObject) -> None:
@@ -127,6 +128,29 @@ def answer_values(domain: Domain, question: Question) -> tuple[AnswerValue, ...]
 
 def noise_matrix(domain: Domain, question: Question, model: UserModel) -> FloatArray:
     """P(answer | latent value), rows in `answer_values` order (read-only, cached)."""
+    return _noise(_noise_key(domain, question), model)
+
+
+def answer_channel(
+    domain: Domain, question: Question, model: UserModel
+) -> tuple[FloatArray, FloatArray]:
+    """The noise matrix with columns normalised ('paper' rows are not a distribution) and the
+    entropy of each column: what information gain needs (cached)."""
+    return _channel(_noise_key(domain, question), model)
+
+
+@lru_cache(maxsize=1024)
+def _channel(key: tuple[object, ...], model: UserModel) -> tuple[FloatArray, FloatArray]:
+    noise = _noise(key, model)
+    noise = noise / noise.sum(axis=0, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        column_h = -np.where(noise > 0, noise * np.log(noise), 0.0).sum(axis=0)
+    noise.setflags(write=False)
+    column_h.setflags(write=False)
+    return noise, column_h
+
+
+def _noise_key(domain: Domain, question: Question) -> tuple[object, ...]:
     key: tuple[object, ...]
     if isinstance(question, FeatureQuestion):
         key = ("feature", feature_mask(domain, question.features), len(domain.features))
@@ -136,7 +160,7 @@ def noise_matrix(domain: Domain, question: Question, model: UserModel) -> FloatA
         key = ("location", len(domain.locations))
     else:
         key = ("hypothesis",)
-    return _noise(key, model)
+    return key
 
 
 @lru_cache(maxsize=1024)

@@ -58,6 +58,13 @@ class Belief(ABC):
             dtype=np.float64,
         ).reshape(len(groups), len(location_masks))
 
+    def predict_all_in_rows(
+        self, groups: Sequence[npt.NDArray[np.int64]], location_masks: Sequence[int]
+    ) -> FloatArray:
+        """`predict_all_in` for groups given as row indices into `domain.objects`."""
+        objs = self.domain.objects
+        return self.predict_all_in([tuple(objs[int(i)] for i in g) for g in groups], location_masks)
+
     def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
         """P(best location) for many objects at once, shape (objects, locations)."""
         if not objs:

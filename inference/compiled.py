@@ -56,6 +56,19 @@ class CompiledTrees:
         self.log_prior = np.log(np.asarray([t.prior for t in trees], dtype=np.float64))
         self.log_prior -= np.logaddexp.reduce(self.log_prior)
         self._cache: dict[tuple[tuple[str, str], ...], tuple[IntArray, IntArray]] = {}
+        self._bits: dict[tuple[tuple[str, str], ...], npt.NDArray[np.integer]] = {}
+        n_locations = len(domain.locations)
+        self.bits_dtype = np.dtype(np.uint8 if n_locations <= 8 else np.int64)
+
+    def location_bits(self, obj: DomainObject) -> npt.NDArray[np.integer]:
+        """1 << (location index of `obj`) under every tree, in the narrowest integer type."""
+        cached = self._bits.get(obj.features)
+        if cached is None:
+            cached = np.left_shift(1, self.evaluate(obj)[0]).astype(self.bits_dtype)
+            if len(self._bits) > 4096:
+                self._bits.clear()
+            self._bits[obj.features] = cached
+        return cached
 
     def evaluate(self, obj: DomainObject) -> tuple[IntArray, IntArray]:
         """Location index and relevant-feature bitmask of `obj` under every tree."""

@@ -85,24 +85,49 @@ class ExplicitBelief(Belief):
         self, groups: Sequence[tuple[DomainObject, ...]], location_masks: Sequence[int]
     ) -> FloatArray:
         members = sorted({o for g in groups for o in g}, key=lambda o: o.features)
-        if not members or not groups:
+        if not members or not groups or any(not g for g in groups):
             return super().predict_all_in(groups, location_masks)
         column = {o: i for i, o in enumerate(members)}
-        # The set of locations a tree uses for a group is one of 2^L bitmasks, so a weighted
-        # histogram of those bitmasks per group answers every location set at once.
-        bits = np.left_shift(1, np.stack([self.compiled.evaluate(o)[0] for o in members]))
-        n_sets = 1 << len(self.domain.locations)
-        used = np.zeros((len(groups), bits.shape[1]), dtype=np.int64)
-        for j, group in enumerate(groups):
-            for o in group:
-                used[j] |= bits[column[o]]
-        keys = (used + (np.arange(len(groups)) * n_sets)[:, None]).ravel()
-        weights = np.broadcast_to(self.posterior_array, used.shape).ravel()
-        hist = np.bincount(keys, weights=weights, minlength=len(groups) * n_sets)
-        hist = hist.reshape(len(groups), n_sets)
-        sets = np.arange(n_sets)
-        inside = np.asarray([(sets & ~m) == 0 for m in location_masks], dtype=np.float64)
-        return np.asarray(hist @ inside.T, dtype=np.float64)
+        positions = [np.asarray([column[o] for o in g], dtype=np.int64) for g in groups]
+        return self._all_in(members, positions, location_masks)
+
+    def predict_all_in_rows(
+        self, groups: Sequence[IntArray], location_masks: Sequence[int]
+    ) -> FloatArray:
+        if not groups or any(len(g) == 0 for g in groups):
+            return super().predict_all_in_rows(groups, location_masks)
+        rows = np.concatenate(groups)
+        unique, inverse = np.unique(rows, return_inverse=True)
+        members = [self.domain.objects[i] for i in unique]
+        cuts = np.cumsum([len(g) for g in groups])[:-1]
+        return self._all_in(members, np.split(inverse, cuts), location_masks)
+
+    def _all_in(
+        self,
+        members: Sequence[DomainObject],
+        positions: Sequence[IntArray],
+        location_masks: Sequence[int],
+    ) -> FloatArray:
+        """Every group x location set at once: the set of locations each tree uses for a group
+        (a bitmask, OR-ed over its members) tested against each location set."""
+        bits = np.stack([self.compiled.location_bits(o) for o in members])
+        starts = np.concatenate([[0], np.cumsum([len(p) for p in positions])[:-1]])
+        used = np.bitwise_or.reduceat(bits[np.concatenate(positions)], starts, axis=0)  # (G, H)
+        n_groups, n_locations = len(positions), len(self.domain.locations)
+        if n_locations <= 10:
+            # Few location sets: one weighted histogram of the used sets per group answers
+            # every target set with one matrix product.
+            n_sets = 1 << n_locations
+            keys = (used.astype(np.int64) + (np.arange(n_groups) * n_sets)[:, None]).ravel()
+            weights = np.broadcast_to(self.posterior_array, used.shape).ravel()
+            hist = np.bincount(keys, weights=weights, minlength=n_groups * n_sets)
+            sets = np.arange(n_sets)
+            inside = np.asarray([(sets & ~m) == 0 for m in location_masks], dtype=np.float64)
+            return np.asarray(hist.reshape(n_groups, n_sets) @ inside.T, dtype=np.float64)
+        out = np.empty((n_groups, len(location_masks)))
+        for j, m in enumerate(location_masks):
+            out[:, j] = ((used & ~m) == 0) @ self.posterior_array
+        return out
 
     def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
         if not objs:

@@ -26,8 +26,9 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _mixture as mix
+from ._index import domain_index
 from ._mixture import Block, BlockEvidence, BlockStats
-from .answers import question_latent
+from .answers import location_mask
 from .belief import Belief, FloatArray, entropy_of, log_normalize
 from .compiled import IntArray
 from .domain import Domain, DomainObject, Leaf, Node, Split, TreeFamily
@@ -86,6 +87,11 @@ class FamilyStructure:
             self._leaf_cache.clear()
         self._leaf_cache[obj.features] = leaves
         return leaves
+
+    @cached_property
+    def object_leaves(self) -> IntArray:
+        """(domain objects, subsets) global leaf indices."""
+        return self.leaves_of_many(self.domain.objects)
 
     def leaves_of_many(self, objs: Sequence[DomainObject]) -> IntArray:
         """(objects, subsets) global leaf indices."""
@@ -246,14 +252,13 @@ class FamilyBelief(Belief):
             dtype=np.float64,
         )
 
-    def _group_leaves(
-        self, groups: Sequence[tuple[DomainObject, ...]]
-    ) -> tuple[IntArray, IntArray, IntArray]:
-        """Distinct (group, subset, leaf) triples, sorted by group then subset."""
+    def _group_leaves(self, parts: Sequence[IntArray]) -> tuple[IntArray, IntArray, IntArray]:
+        """Distinct (group, subset, leaf) triples, sorted by group then subset.
+
+        parts[i]: the (members, subsets) leaves of group i's members."""
         s = self.structure
         n_s = len(s.subsets)
-        parts = [s.leaves_of_many(g) for g in groups]
-        group_of = np.repeat(np.arange(len(groups)), [p.shape[0] for p in parts])
+        group_of = np.repeat(np.arange(len(parts)), [p.shape[0] for p in parts])
         leaves = np.concatenate(parts) if parts else np.zeros((0, n_s), dtype=np.int64)
         rows = (group_of[:, None] * n_s + np.arange(n_s)[None, :]).ravel()
         keys = np.unique(rows * s.total_leaves + leaves.ravel())
@@ -264,10 +269,20 @@ class FamilyBelief(Belief):
         self, groups: Sequence[tuple[DomainObject, ...]], location_masks: Sequence[int]
     ) -> FloatArray:
         s = self.structure
-        n_s, n_g = len(s.subsets), len(groups)
+        return self._all_in([s.leaves_of_many(g) for g in groups], location_masks)
+
+    def predict_all_in_rows(
+        self, groups: Sequence[IntArray], location_masks: Sequence[int]
+    ) -> FloatArray:
+        leaves = self.structure.object_leaves
+        return self._all_in([leaves[g] for g in groups], location_masks)
+
+    def _all_in(self, parts: Sequence[IntArray], location_masks: Sequence[int]) -> FloatArray:
+        s = self.structure
+        n_s, n_g = len(s.subsets), len(parts)
         if n_g == 0 or not location_masks:
             return np.zeros((n_g, len(location_masks)))
-        group, subset, leaf = self._group_leaves(groups)
+        group, subset, leaf = self._group_leaves(parts)
         locs = np.arange(s.n_locations)
         masks = np.asarray([(m >> locs) & 1 for m in location_masks], dtype=np.float64)
         p_in = self.leaf_probabilities @ masks.T  # (leaves, masks)
@@ -303,15 +318,26 @@ class FamilyBelief(Belief):
 
     def absorbable(self, questions: Sequence[Question]) -> npt.NDArray[np.bool_]:
         out = np.ones(len(questions), dtype=bool)
+        index = domain_index(self.domain)
+        all_mask = (1 << self.structure.n_locations) - 1
         memo: dict[tuple[tuple[str, ...], tuple[str, ...]], bool] = {}
         for i, q in enumerate(questions):
             if not isinstance(q, HypothesisQuestion):
                 continue
+            if not self.coupled and 1 + len(q.covers) <= mix.capacity(len(q.covers)):
+                continue  # one component per subset, at most one leaf per covered object
             key = (q.covers, q.locations)
             if key not in memo:
-                latent = question_latent(self.domain, q)
-                assert isinstance(latent, AllIn)
-                memo[key] = self.can_absorb(latent)
+                try:
+                    rows = index.rows(q.covers)
+                except KeyError:
+                    continue  # scoring it raises the engine's error naming the object
+                inside = location_mask(self.domain, q.locations) & all_mask
+                leaves = self.structure.object_leaves[rows]
+                memo[key] = all(
+                    mix.fits(block, np.unique(leaves[:, k]), inside, all_mask)
+                    for k, block in enumerate(self.blocks)
+                )
             out[i] = memo[key]
         return out
 

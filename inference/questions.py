@@ -14,7 +14,8 @@ from itertools import combinations
 import numpy as np
 
 from ._errors import QuestionError
-from .answers import location_mask, noise_matrix, question_latent, resolve_object
+from ._index import domain_index
+from .answers import answer_channel, location_mask, question_latent, resolve_object
 from .belief import Belief, FloatArray, binary_entropy, entropy_of
 from .domain import Domain
 from .evidence import (
@@ -56,10 +57,14 @@ def candidate_questions(
     """
     _check_kinds(kinds)
     target = resolve_object(domain, obj)
-    names = list(scene) if scene is not None else [o.name for o in domain.objects]
-    scene_objects = [resolve_object(domain, n) for n in names]
+    names = tuple(scene) if scene is not None else domain.object_names
+    known = domain_index(domain).row_of
+    for name in names:
+        if not isinstance(name, str) or name not in known:
+            resolve_object(domain, name)  # raises, naming the object
     if target.name not in names:
-        scene_objects.append(target)
+        names = (*names, target.name)
+    index = domain_index(domain).scene(names)
     out: list[Question] = []
     if "feature" in kinds:
         out.append(FeatureQuestion(obj, domain.feature_names))
@@ -77,9 +82,7 @@ def candidate_questions(
         seen: set[tuple[tuple[str, ...], int]] = set()
         for size in range(1, len(target.features) + 1):
             for condition in combinations(target.features, size):
-                covers = tuple(
-                    o.name for o in scene_objects if all(o.value(f) == v for f, v in condition)
-                )
+                covers = index.covers(condition)
                 for (locations, label), mask in zip(targets, target_masks, strict=True):
                     key = (covers, mask)
                     if mask == full or key in seen:
@@ -139,19 +142,24 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
                 )
             binary.append((i, float(p_t[domain.location_ids.index(q.location)])))
             continue
-        noise = noise_matrix(domain, q, model)
-        noise = noise / noise.sum(axis=0, keepdims=True)  # 'paper' rows are not a distribution
-        p_a = noise @ p_t
-        conditional = sum(float(p_t[t]) * entropy_of(noise[:, t]) for t in np.flatnonzero(p_t))
-        gains[i] = entropy_of(p_a) - conditional
+        noise, column_h = answer_channel(domain, q, model)
+        gains[i] = entropy_of(noise @ p_t) - float(p_t @ column_h)
     if hypothesis:
         mask_of = {
             locs: location_mask(domain, locs) for locs in {q.locations for _, q in hypothesis}
         }
-        groups = sorted({q.covers for _, q in hypothesis})
+        groups = list(dict.fromkeys(q.covers for _, q in hypothesis))
         masks = sorted(set(mask_of.values()))
-        objs = [tuple(belief.object(n) for n in g) for g in groups]
-        table = belief.predict_all_in(objs, masks)
+        index = domain_index(domain)
+        rows = []
+        for g in groups:
+            try:
+                rows.append(index.rows(g))
+            except KeyError:
+                for name in g:
+                    resolve_object(domain, name)  # raises, naming the object
+                raise
+        table = belief.predict_all_in_rows(rows, masks)
         group_row = {g: r for r, g in enumerate(groups)}
         mask_col = {m: c for c, m in enumerate(masks)}
         for i, q in hypothesis:
