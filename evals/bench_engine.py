@@ -1,9 +1,18 @@
-"""Per-turn time of the belief engine: one correction plus ranking every candidate question.
+"""Per-turn time of the belief engine, and long sessions on the tree family.
 
-    python -m evals.bench_engine [--turns N]
+    python -m evals.bench_engine [--turns N] [--session-answers N]
 
-Prints the median and 95th percentile per turn for the seed-sized dishwasher (6 trees), 10^3 and
-10^5 random explicit trees over the same features, and the `all-trees` dishwasher family.
+A turn is what the robot does per object: propose a location (`best_location`), observe the
+person's correction, and rank every candidate question about the object. Each part and the whole
+turn are reported as median and 99th percentile, for the seed-sized dishwasher (6 trees), 10^3 and
+10^5 random explicit trees over the same features, 10^3 random trees over 105 objects (the seed
+prototype comparison's size), and the `all-trees` family at 8 and at 245 objects.
+
+Then a session on the 245-object family: each turn the person (holding a two-feature tree)
+corrects or accepts, and answers the best-ranked question truthfully. `observe` there includes
+computing the posterior and its entropy, as the service does after every event. The session also
+reports the engine's mixture size and `dropped_mass_bound` (0 = exact). A last session answers
+random hypothesis questions without asking the ranking, to show the engine past its budget.
 """
 
 from __future__ import annotations
@@ -11,6 +20,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -38,48 +48,165 @@ def random_trees(domain: Domain, n: int, seed: int = 0) -> Domain:
     return domain.with_hypotheses(ExplicitSpace(trees))
 
 
-def time_turns(domain: Domain, turns: int, seed: int = 0) -> list[float]:
+def with_objects(domain: Domain, objects: Sequence[inf.DomainObject]) -> Domain:
+    return inf.Domain(
+        domain.name,
+        domain.features,
+        domain.locations,
+        tuple(objects),
+        domain.hypotheses,
+        domain.location_groups,
+        domain.description,
+    )
+
+
+def time_turns(domain: Domain, turns: int, seed: int = 0) -> dict[str, list[float]]:
+    """Seconds per part of each turn: propose, observe, rank, and the whole turn."""
     rng = np.random.default_rng(seed)
     belief = inf.initial_belief(domain)
     names = [o.name for o in domain.objects]
     locations = domain.location_ids
-    times = []
+    parts: dict[str, list[float]] = {"propose": [], "observe": [], "rank": [], "turn": []}
     for turn in range(turns):
         obj = names[turn % len(names)]
-        robot, human = rng.choice(len(locations), size=2, replace=False)
-        start = time.perf_counter()
-        belief = belief.observe(inf.Correction(obj, locations[robot], locations[human]))
+        t0 = time.perf_counter()
+        robot = belief.best_location(obj)
+        t1 = time.perf_counter()
+        shift = 1 + int(rng.integers(len(locations) - 1))
+        human = locations[(locations.index(robot) + shift) % len(locations)]
+        correction = inf.Correction(obj, robot, human)
+        t2 = time.perf_counter()
+        belief = belief.observe(correction)
+        t3 = time.perf_counter()
         ranked = inf.rank_questions(belief, inf.candidate_questions(domain, obj, names))
-        times.append(time.perf_counter() - start)
+        t4 = time.perf_counter()
         if not ranked:
             raise RuntimeError("no candidate questions")
-    return times
+        parts["propose"].append(t1 - t0)
+        parts["observe"].append(t3 - t2)
+        parts["rank"].append(t4 - t3)
+        parts["turn"].append((t1 - t0) + (t4 - t2))
+    return parts
+
+
+def median_p99(times: list[float]) -> tuple[float, float]:
+    ordered = sorted(times)
+    return statistics.median(ordered) * 1e3, ordered[int(0.99 * (len(ordered) - 1))] * 1e3
+
+
+def family_session(
+    domain: Domain, answers: int, seed: int = 0, use_ranking: bool = True
+) -> dict[str, float]:
+    """A session of `answers` answered questions; observe timed with posterior and entropy."""
+    rng = np.random.default_rng(seed)
+    person = inf.SimulatedPerson(
+        inf.parse_tree(
+            domain,
+            {
+                "feature": "material",
+                "branches": {
+                    "glass": {"feature": "type", "branches": {"cup": "Q1"}, "default": "Q2"},
+                    "metal": "Q4",
+                },
+                "default": "Q3",
+            },
+        )
+    )
+    belief = inf.initial_belief(domain)
+    names = [o.name for o in domain.objects]
+    observe_times: list[float] = []
+    hypothesis_answers = 0
+    max_size = 0
+
+    def observe(evidence: inf.Evidence) -> None:
+        nonlocal belief
+        start = time.perf_counter()
+        belief = belief.observe(evidence)
+        belief.entropy()
+        observe_times.append(time.perf_counter() - start)
+
+    answered = 0
+    turn = 0
+    while answered < answers:
+        obj = domain.object(names[turn % len(names)])
+        turn += 1
+        observe(person.react(domain, obj, belief.best_location(obj), rng))
+        candidates = inf.candidate_questions(domain, obj.name, names)
+        if use_ranking:
+            ranked = inf.rank_questions(belief, candidates)
+            if not ranked:
+                continue
+            question = ranked[0].question
+        else:
+            pool = [q for q in candidates if q.kind == "hypothesis"]
+            question = pool[int(rng.integers(len(pool)))]
+        observe(person.answer(domain, question, rng))
+        answered += 1
+        hypothesis_answers += question.kind == "hypothesis"
+        if isinstance(belief, inf.FamilyBelief):
+            max_size = max(max_size, belief.mixture_size())
+    median, p99 = median_p99(observe_times)
+    return {
+        "turns": turn,
+        "answers": answered,
+        "hypothesis_answers": hypothesis_answers,
+        "observe_median_ms": median,
+        "observe_p99_ms": p99,
+        "observe_max_ms": max(observe_times) * 1e3,
+        "max_mixture_size": max_size,
+        "dropped_mass_bound": belief.dropped_mass_bound(),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--turns", type=int, default=200)
+    parser.add_argument("--session-answers", type=int, default=60)
     args = parser.parse_args(argv)
     dishwasher = inf.load_domain("dishwasher")
+    family = inf.load_domain("dishwasher-all-trees")
+    every = list(family.all_objects())
+    rng = np.random.default_rng(0)
+    pick = sorted(rng.choice(len(every), 105, replace=False))
+    family_245 = with_objects(family, every)
     cases = [
         ("dishwasher, 6 explicit trees", dishwasher),
         ("dishwasher, 10^3 random explicit trees", random_trees(dishwasher, 1_000)),
         ("dishwasher, 10^5 random explicit trees", random_trees(dishwasher, 100_000)),
         (
-            "dishwasher all-trees family (K=3, ~10^147 trees)",
-            inf.load_domain("dishwasher-all-trees"),
+            "10^3 random explicit trees, 105 objects",
+            random_trees(with_objects(dishwasher, [every[i] for i in pick]), 1_000),
         ),
+        ("all-trees family (K=3, ~10^147 trees), 8 objects", family),
+        ("all-trees family, 245 objects", family_245),
     ]
-    print(f"{'case':52s} {'median ms':>10s} {'p95 ms':>8s}  questions/turn")
+    header = f"{'case (ms per turn: median / p99)':50s} {'turn':>15s} {'propose':>13s}"
+    print(f"{header} {'observe':>13s} {'rank':>13s}  questions")
     for label, domain in cases:
-        time_turns(
-            domain, len(domain.objects)
-        )  # warm the per-object caches, as a long session would
-        times = sorted(time_turns(domain, args.turns))
+        time_turns(domain, len(domain.objects))  # warm the per-object caches, as a session would
+        parts = time_turns(domain, args.turns)
         n_questions = len(inf.candidate_questions(domain, domain.objects[0].name))
-        median = statistics.median(times) * 1e3
-        p95 = times[int(0.95 * (len(times) - 1))] * 1e3
-        print(f"{label:52s} {median:10.3f} {p95:8.3f}  {n_questions}")
+        cells = [
+            "{:6.3f} / {:6.3f}".format(*median_p99(parts[k]))
+            for k in ("turn", "propose", "observe", "rank")
+        ]
+        print(
+            f"{label:50s} {cells[0]:>15s} {cells[1]:>13s} {cells[2]:>13s} {cells[3]:>13s}  "
+            f"{n_questions}"
+        )
+    for label, use_ranking in (
+        ("ranked questions (the engine's budget applies)", True),
+        ("random hypothesis questions (past the budget)", False),
+    ):
+        result = family_session(family_245, args.session_answers, use_ranking=use_ranking)
+        print(
+            f"family session, 245 objects, {label}: {result['answers']} answers "
+            f"({result['hypothesis_answers']} hypothesis) in {result['turns']} turns; observe "
+            f"median {result['observe_median_ms']:.3f} ms, p99 {result['observe_p99_ms']:.3f} ms,"
+            f" max {result['observe_max_ms']:.3f} ms; largest mixture "
+            f"{result['max_mixture_size']} components; dropped_mass_bound "
+            f"{result['dropped_mass_bound']:.3g}"
+        )
     return 0
 
 
