@@ -87,7 +87,7 @@ def _branch_table(
     covered = masks[:, cols]
     can_in = (covered & inside) != 0
     can_out = (covered & outside) != 0
-    before_in = np.cumprod(can_in, axis=1, dtype=bool)
+    before_in = np.logical_and.accumulate(can_in, axis=1)
     prefix = np.concatenate([np.ones((masks.shape[0], 1), dtype=bool), before_in[:, :-1]], axis=1)
     return np.concatenate([before_in[:, -1:], prefix & can_out], axis=1)
 
@@ -96,18 +96,23 @@ def split_counts(block: Block, leaves: IntArray, inside: int, all_mask: int) -> 
     """Per component, how many components it becomes after the answer (exact)."""
     if leaves.shape[0] == 0:
         return np.ones(block.size, dtype=np.int64)
-    _, masks, cols = _widen(block, leaves, all_mask)
-    valid = _branch_table(masks, cols, inside, all_mask & ~inside)
-    return np.asarray(valid.sum(axis=1), dtype=np.int64)
+    covered = _covered(block, leaves, all_mask)
+    can_in = (covered & inside) != 0
+    can_out = (covered & (all_mask & ~inside)) != 0
+    before_in = np.logical_and.accumulate(can_in, axis=1)
+    counts = before_in[:, -1].astype(np.int64) + can_out[:, 0]
+    counts += (before_in[:, :-1] & can_out[:, 1:]).sum(axis=1)
+    return np.asarray(counts, dtype=np.int64)
 
 
 def fits(block: Block, leaves: IntArray, inside: int, all_mask: int) -> bool:
     """Whether the answer's split stays within the budget without dropping anything."""
-    if leaves.shape[0] == 0:
+    n_leaves = leaves.shape[0]
+    if n_leaves == 0:
         return True
-    width = np.union1d(block.touched, leaves).shape[0]
-    if block.size * (1 + leaves.shape[0]) <= min(MAX_COMPONENTS, MAX_CELLS // max(width, 1)):
+    if block.size * (1 + n_leaves) <= capacity(block.touched.shape[0] + n_leaves):
         return True  # the crude bound suffices: no need to count
+    width = np.union1d(block.touched, leaves).shape[0]
     total = int(split_counts(block, leaves, inside, all_mask).sum())
     return total <= MAX_COMPONENTS and total * width <= MAX_CELLS
 

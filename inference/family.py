@@ -113,6 +113,7 @@ class FamilyBelief(Belief):
         subset_loglik: FloatArray | None = None,
         blocks: tuple[Block, ...] | None = None,
         ghosts: tuple[Block, ...] | None = None,
+        absorb_memo: dict[tuple[tuple[str, ...], tuple[str, ...]], bool] | None = None,
     ) -> None:
         super().__init__(domain, user_model)
         self.structure = structure or FamilyStructure(domain)
@@ -126,6 +127,9 @@ class FamilyBelief(Belief):
         # per-leaf likelihood exactly, and each hypothesis answer's largest likelihood as an upper
         # bound, so their mass bounds the posterior mass dropped (`dropped_mass_bound`).
         self.ghosts = ghosts
+        # Whether an answer fits depends on the blocks alone, which only hypothesis answers
+        # change: beliefs that share their blocks share this memo.
+        self._absorb_memo = {} if absorb_memo is None else absorb_memo
         self.coupled = any(b.restricted for b in self.blocks)
 
     # -- derived quantities, computed once per belief
@@ -320,7 +324,7 @@ class FamilyBelief(Belief):
         out = np.ones(len(questions), dtype=bool)
         index = domain_index(self.domain)
         all_mask = (1 << self.structure.n_locations) - 1
-        memo: dict[tuple[tuple[str, ...], tuple[str, ...]], bool] = {}
+        memo = self._absorb_memo
         for i, q in enumerate(questions):
             if not isinstance(q, HypothesisQuestion):
                 continue
@@ -333,9 +337,11 @@ class FamilyBelief(Belief):
                 except KeyError:
                     continue  # scoring it raises the engine's error naming the object
                 inside = location_mask(self.domain, q.locations) & all_mask
-                leaves = self.structure.object_leaves[rows]
+                leaves = np.sort(self.structure.object_leaves[rows], axis=0)
+                distinct = np.ones(leaves.shape, dtype=bool)
+                distinct[1:] = leaves[1:] != leaves[:-1]
                 memo[key] = all(
-                    mix.fits(block, np.unique(leaves[:, k]), inside, all_mask)
+                    mix.fits(block, leaves[distinct[:, k], k], inside, all_mask)
                     for k, block in enumerate(self.blocks)
                 )
             out[i] = memo[key]
@@ -425,6 +431,8 @@ class FamilyBelief(Belief):
             "ghosts": self.ghosts,
         }
         fields.update(changes)
+        if "blocks" not in changes:
+            fields["absorb_memo"] = self._absorb_memo
         return type(self)(self.domain, self.user_model, self.structure, **fields)  # type: ignore[arg-type]
 
     def entropy(self) -> float:

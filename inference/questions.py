@@ -25,7 +25,6 @@ from .evidence import (
     Question,
     StateQuestion,
 )
-from .latent import LocationOf
 
 Acquisition = Callable[[Belief, Sequence[Question]], FloatArray]
 QUESTION_KINDS = ("feature", "hypothesis", "state", "location")
@@ -121,7 +120,13 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
     """
     domain, model = belief.domain, belief.user_model
     gains = np.zeros(len(questions))
-    location_cache: dict[str, FloatArray] = {}
+    # Every object a state or location question is about, predicted in one table.
+    placed = (q.object for q in questions if isinstance(q, StateQuestion | LocationQuestion))
+    about = list(dict.fromkeys(placed))
+    table_rows = belief.location_table([belief.object(name) for name in about]) if about else None
+    location_cache: dict[str, FloatArray] = {
+        name: table_rows[r] for r, name in enumerate(about) if table_rows is not None
+    }
     binary: list[tuple[int, float]] = []
     hypothesis: list[tuple[int, HypothesisQuestion]] = []
     for i, q in enumerate(questions):
@@ -129,8 +134,6 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
             hypothesis.append((i, q))
             continue
         if isinstance(q, StateQuestion | LocationQuestion):
-            if q.object not in location_cache:
-                location_cache[q.object] = belief.predict(LocationOf(belief.object(q.object)))
             p_t = location_cache[q.object]
         else:
             p_t = belief.predict(question_latent(domain, q))
