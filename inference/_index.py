@@ -7,6 +7,9 @@ every object per condition.
 
 from __future__ import annotations
 
+from collections.abc import Hashable
+from typing import Any, Generic, TypeVar
+
 import numpy as np
 import numpy.typing as npt
 
@@ -16,6 +19,8 @@ IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 _MAX_DOMAINS = 64
 _MAX_ENTRIES = 4096
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
 
 
 class SceneIndex:
@@ -38,12 +43,31 @@ class SceneIndex:
         return tuple(self.names[hit].tolist())
 
 
+class BoundedCache(Generic[K, V]):
+    """A dict that forgets everything when full (entries are cheap to rebuild)."""
+
+    def __init__(self, size: int = _MAX_ENTRIES) -> None:
+        self._size = size
+        self._items: dict[K, V] = {}
+
+    def get(self, key: K) -> V | None:
+        return self._items.get(key)
+
+    def put(self, key: K, value: V) -> V:
+        if len(self._items) >= self._size:
+            self._items.clear()
+        self._items[key] = value
+        return value
+
+
 class DomainIndex:
     def __init__(self, domain: Domain) -> None:
         self.domain = domain
         self.row_of = {o.name: i for i, o in enumerate(domain.objects)}
         self._scenes: dict[tuple[str, ...], SceneIndex] = {}
         self._groups: dict[tuple[str, ...], IntArray] = {}
+        self._by_identity: dict[int, tuple[tuple[str, ...], IntArray]] = {}
+        self.candidates: BoundedCache[Hashable, tuple[Any, ...]] = BoundedCache(256)
 
     def object(self, name: str) -> DomainObject | None:
         row = self.row_of.get(name)
@@ -59,13 +83,20 @@ class DomainIndex:
         return found
 
     def rows(self, names: tuple[str, ...]) -> IntArray:
-        """Domain rows of a group of object names (all known)."""
+        """Domain rows of a group of object names (all known; KeyError otherwise)."""
+        held = self._by_identity.get(id(names))
+        if held is not None and held[0] is names:
+            return held[1]
         found = self._groups.get(names)
         if found is None:
             if len(self._groups) >= _MAX_ENTRIES:
                 self._groups.clear()
             found = np.asarray([self.row_of[n] for n in names], dtype=np.int64)
             self._groups[names] = found
+        if len(self._by_identity) >= _MAX_ENTRIES:
+            self._by_identity.clear()
+        # Keeps `names` alive, so its id cannot be reused while the entry stands.
+        self._by_identity[id(names)] = (names, found)
         return found
 
 

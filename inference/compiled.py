@@ -59,6 +59,16 @@ class CompiledTrees:
         self._bits: dict[tuple[tuple[str, str], ...], npt.NDArray[np.integer]] = {}
         n_locations = len(domain.locations)
         self.bits_dtype = np.dtype(np.uint8 if n_locations <= 8 else np.int64)
+        self._all_bits: npt.NDArray[np.integer] | None = None
+
+    def domain_object_bits(self) -> npt.NDArray[np.integer] | None:
+        """`location_bits` of every domain object, (objects, trees), when that fits 32 MB."""
+        if self._all_bits is None:
+            n_objects, n_trees = len(self.domain.objects), len(self.trees)
+            if n_objects * n_trees * self.bits_dtype.itemsize > 32 << 20:
+                return None
+            self._all_bits = np.stack([self.location_bits(o) for o in self.domain.objects])
+        return self._all_bits
 
     def location_bits(self, obj: DomainObject) -> npt.NDArray[np.integer]:
         """1 << (location index of `obj`) under every tree, in the narrowest integer type."""

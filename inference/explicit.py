@@ -7,6 +7,7 @@ from functools import cached_property
 from typing import Self
 
 import numpy as np
+import numpy.typing as npt
 
 from .belief import Belief, FloatArray, entropy_of, log_normalize
 from .compiled import CompiledTrees, IntArray
@@ -96,6 +97,9 @@ class ExplicitBelief(Belief):
     ) -> FloatArray:
         if not groups or any(len(g) == 0 for g in groups):
             return super().predict_all_in_rows(groups, location_masks)
+        every = self.compiled.domain_object_bits() if self.compiled.domain is self.domain else None
+        if every is not None:
+            return self._histogram(every, list(groups), location_masks)
         rows = np.concatenate(groups)
         unique, inverse = np.unique(rows, return_inverse=True)
         members = [self.domain.objects[i] for i in unique]
@@ -111,6 +115,14 @@ class ExplicitBelief(Belief):
         """Every group x location set at once: the set of locations each tree uses for a group
         (a bitmask, OR-ed over its members) tested against each location set."""
         bits = np.stack([self.compiled.location_bits(o) for o in members])
+        return self._histogram(bits, positions, location_masks)
+
+    def _histogram(
+        self,
+        bits: npt.NDArray[np.integer],
+        positions: Sequence[IntArray],
+        location_masks: Sequence[int],
+    ) -> FloatArray:
         starts = np.concatenate([[0], np.cumsum([len(p) for p in positions])[:-1]])
         used = np.bitwise_or.reduceat(bits[np.concatenate(positions)], starts, axis=0)  # (G, H)
         n_groups, n_locations = len(positions), len(self.domain.locations)

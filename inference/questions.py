@@ -55,8 +55,20 @@ def candidate_questions(
     and locations are the same question to the belief; only the simplest wording is kept.
     """
     _check_kinds(kinds)
-    target = resolve_object(domain, obj)
     names = tuple(scene) if scene is not None else domain.object_names
+    # A domain is immutable, so the candidates for one (object, scene, kinds) never change.
+    key = (obj, names, tuple(kinds))
+    cache = domain_index(domain).candidates
+    found = cache.get(key)
+    if found is None:
+        found = cache.put(key, tuple(_candidates(domain, obj, names, kinds)))
+    return list(found)
+
+
+def _candidates(
+    domain: Domain, obj: str, names: tuple[str, ...], kinds: Sequence[str]
+) -> list[Question]:
+    target = resolve_object(domain, obj)
     known = domain_index(domain).row_of
     for name in names:
         if not isinstance(name, str) or name not in known:
@@ -151,7 +163,17 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
         mask_of = {
             locs: location_mask(domain, locs) for locs in {q.locations for _, q in hypothesis}
         }
-        groups = list(dict.fromkeys(q.covers for _, q in hypothesis))
+        # Candidates of one condition share one `covers` tuple: group them by identity, since
+        # hashing a tuple of hundreds of names per question costs more than the arithmetic.
+        slot: dict[int, int] = {}
+        groups: list[tuple[str, ...]] = []
+        group_of = []
+        for _, q in hypothesis:
+            r = slot.get(id(q.covers))
+            if r is None:
+                r = slot[id(q.covers)] = len(groups)
+                groups.append(q.covers)
+            group_of.append(r)
         masks = sorted(set(mask_of.values()))
         index = domain_index(domain)
         rows = []
@@ -163,11 +185,9 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
                     resolve_object(domain, name)  # raises, naming the object
                 raise
         table = belief.predict_all_in_rows(rows, masks)
-        group_row = {g: r for r, g in enumerate(groups)}
         mask_col = {m: c for c, m in enumerate(masks)}
-        for i, q in hypothesis:
-            p = table[group_row[q.covers], mask_col[mask_of[q.locations]]]
-            binary.append((i, float(p)))
+        for (i, q), r in zip(hypothesis, group_of, strict=True):
+            binary.append((i, float(table[r, mask_col[mask_of[q.locations]]])))
     if binary:
         idx = np.asarray([i for i, _ in binary])
         p_true = np.clip(np.asarray([p for _, p in binary]), 0.0, 1.0)
