@@ -11,8 +11,10 @@ prototype comparison's size), and the `all-trees` family at 8 and at 245 objects
 Then a session on the 245-object family: each turn the person (holding a two-feature tree)
 corrects or accepts, and answers the best-ranked question truthfully. `observe` there includes
 computing the posterior and its entropy, as the service does after every event. The session also
-reports the engine's mixture size and `dropped_mass_bound` (0 = exact). A last session answers
-random hypothesis questions without asking the ranking, to show the engine past its budget.
+reports the engine's mixture size and `dropped_mass_bound` (0 = exact). A second session offers
+only hypothesis questions (the ranking stops offering them once no answer fits the budget; turns
+without an answerable question count, up to 4 per answer asked for). A last session answers random
+hypothesis questions without asking the ranking, to show the engine past its budget.
 """
 
 from __future__ import annotations
@@ -95,7 +97,11 @@ def median_p99(times: list[float]) -> tuple[float, float]:
 
 
 def family_session(
-    domain: Domain, answers: int, seed: int = 0, use_ranking: bool = True
+    domain: Domain,
+    answers: int,
+    seed: int = 0,
+    use_ranking: bool = True,
+    kinds: tuple[str, ...] = ("feature", "hypothesis", "state", "location"),
 ) -> dict[str, float]:
     """A session of `answers` answered questions; observe timed with posterior and entropy."""
     rng = np.random.default_rng(seed)
@@ -127,11 +133,11 @@ def family_session(
 
     answered = 0
     turn = 0
-    while answered < answers:
+    while answered < answers and turn < 4 * answers:
         obj = domain.object(names[turn % len(names)])
         turn += 1
         observe(person.react(domain, obj, belief.best_location(obj), rng))
-        candidates = inf.candidate_questions(domain, obj.name, names)
+        candidates = inf.candidate_questions(domain, obj.name, names, kinds=kinds)
         if use_ranking:
             ranked = inf.rank_questions(belief, candidates)
             if not ranked:
@@ -194,11 +200,15 @@ def main(argv: list[str] | None = None) -> int:
             f"{label:50s} {cells[0]:>15s} {cells[1]:>13s} {cells[2]:>13s} {cells[3]:>13s}  "
             f"{n_questions}"
         )
-    for label, use_ranking in (
-        ("ranked questions (the engine's budget applies)", True),
-        ("random hypothesis questions (past the budget)", False),
+    every_kind = ("feature", "hypothesis", "state", "location")
+    for label, use_ranking, kinds in (
+        ("ranked questions (the engine's budget applies)", True, every_kind),
+        ("ranked hypothesis questions only (budget applies)", True, ("hypothesis",)),
+        ("random hypothesis questions (past the budget)", False, every_kind),
     ):
-        result = family_session(family_245, args.session_answers, use_ranking=use_ranking)
+        result = family_session(
+            family_245, args.session_answers, use_ranking=use_ranking, kinds=kinds
+        )
         print(
             f"family session, 245 objects, {label}: {result['answers']} answers "
             f"({result['hypothesis_answers']} hypothesis) in {result['turns']} turns; observe "

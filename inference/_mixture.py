@@ -27,10 +27,11 @@ IntArray = npt.NDArray[np.int64]
 MaskArray = npt.NDArray[np.integer]
 
 # Budget per subset: at most this many components, and at most this many mask cells (components
-# x touched leaves). At the cap an update of the 245-object dishwasher family takes a few
-# milliseconds and a block holds at most 256 KiB of uint8 masks (2 MiB past 8 locations).
-MAX_COMPONENTS = 2048
-MAX_CELLS = 1 << 18
+# x touched leaves). Measured on the 245-object dishwasher family (busy 2-core machine): an
+# update at the cap, posterior and entropy included, takes at most about 15 ms, and a block holds
+# at most 128 KiB of uint8 masks (1 MiB past 8 locations) plus its float64 log masses.
+MAX_COMPONENTS = 1024
+MAX_CELLS = 1 << 17
 
 
 def mask_dtype(n_locations: int) -> np.dtype[np.integer]:
@@ -194,6 +195,13 @@ def _tables(p: FloatArray, masks: MaskArray) -> tuple[FloatArray, FloatArray, In
     return bits, p @ bits.T, index
 
 
+def gather(table: FloatArray, index: IntArray) -> FloatArray:
+    """out[c, t] = table[t, index[c, t]]: one flat `take`, faster than fancy indexing."""
+    n_touched, width = table.shape
+    flat = index + (np.arange(n_touched, dtype=np.int64) * width)[None, :]
+    return np.asarray(np.take(table.ravel(), flat), dtype=np.float64)
+
+
 def log_evidence(block: Block, leaf_probabilities: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Per component, log(weight x restricted mass of its touched leaves); and the (C, T) log
     masses themselves."""
@@ -202,7 +210,7 @@ def log_evidence(block: Block, leaf_probabilities: FloatArray) -> tuple[FloatArr
     with np.errstate(divide="ignore"):
         log_table = np.log(mass_by_mask)
     if index.size:
-        log_mass = np.asarray(np.take_along_axis(log_table.T, index, axis=0), dtype=np.float64)
+        log_mass = gather(log_table, index)
     else:
         log_mass = np.zeros(index.shape)
     return np.asarray(block.logw + log_mass.sum(axis=1), dtype=np.float64), log_mass
@@ -270,7 +278,7 @@ def block_all_in(
     _, mass_by_mask, index = _tables(p, block.masks & location_mask)
     with np.errstate(divide="ignore"):
         log_table = np.log(mass_by_mask)
-    log_inside = np.take_along_axis(log_table.T, index, axis=0)
+    log_inside = gather(log_table, index)
     # Components of zero mass have zero responsibility; their ratio is irrelevant.
     log_ratio = np.where(np.isfinite(ev.log_mass), log_inside - ev.log_mass, 0.0)
     finite = np.where(np.isfinite(log_ratio), log_ratio, 0.0)
@@ -308,8 +316,8 @@ def log_answer_factor(
     _, mass_all, index_all = _tables(p, covered)
     _, mass_in, index_in = _tables(p, covered & inside)
     with np.errstate(divide="ignore"):
-        log_in = np.log(np.take_along_axis(mass_in.T, index_in, axis=0)).sum(axis=1)
-        log_all = np.log(np.take_along_axis(mass_all.T, index_all, axis=0)).sum(axis=1)
+        log_in = np.log(gather(mass_in, index_in)).sum(axis=1)
+        log_all = np.log(gather(mass_all, index_all)).sum(axis=1)
         p_true = np.where(np.isfinite(log_all), np.exp(log_in - log_all), 0.0)
     p_true = np.clip(p_true, 0.0, 1.0)
     with np.errstate(divide="ignore"):
