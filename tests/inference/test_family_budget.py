@@ -47,12 +47,30 @@ def max_differences(family, explicit):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_long_answer_sequences_stay_exact_within_the_budget(seed):
+    """Any answers to the questions the ranking offers: the engine stays exact."""
     rng = np.random.default_rng(300 + seed)
     model = inf.UserModel(beta=1.5, alpha=0.7, epsilon=0.15)
-    evidence = random_evidence(DOMAIN, rng, 6) + hypothesis_answers(DOMAIN, rng, 14)
-    rng.shuffle(evidence)
-    family = inf.initial_belief(DOMAIN, model).observe_all(evidence)
-    explicit = inf.initial_belief(ENUMERATED, model).observe_all(evidence)
+    family = inf.initial_belief(DOMAIN, model)
+    explicit = inf.initial_belief(ENUMERATED, model)
+    names = [o.name for o in DOMAIN.objects]
+    hypothesis_answers = 0
+    for step in range(24):
+        if step % 3 == 0:
+            evidence = random_evidence(DOMAIN, rng, 1, kinds=("correction", "acceptance"))[0]
+        else:
+            obj = names[rng.integers(len(names))]
+            offered = [
+                s.question
+                for s in inf.rank_questions(
+                    family, inf.candidate_questions(DOMAIN, obj, kinds=("hypothesis",))
+                )
+            ]
+            if not offered:
+                continue
+            evidence = inf.Answer(offered[rng.integers(len(offered))], ["yes", "no"][step % 2])
+            hypothesis_answers += 1
+        family, explicit = family.observe(evidence), explicit.observe(evidence)
+    assert hypothesis_answers >= 12  # the old engine gave up after about 12 on a big domain
     assert family.dropped_mass_bound() == 0.0
     assert family.mixture_size() > len(family.blocks)  # the answers really couple leaves
     assert max_differences(family, explicit) < TOL
