@@ -154,8 +154,9 @@ def merge_into(
 ) -> Block:
     """`ghosts` plus `extra` (both only bound dropped mass), merged down to at most `cap` rows.
 
-    The more probable half of the cap is kept as is. The other rows are sorted by their masks
-    and OR-ed in runs of neighbours: the union of restrictions is a superset of each event, so a
+    Past the cap the rows go down to half of it, so that merging is rare: the more probable
+    half of those is kept as is, the other rows are sorted by their masks and OR-ed in runs of
+    neighbours: the union of restrictions is a superset of each event, so a
     merged row's mass stays an upper bound under every later per-leaf likelihood.
     """
     touched = np.union1d(ghosts.touched, extra.touched).astype(np.int64)
@@ -167,10 +168,11 @@ def merge_into(
         return merged
     evidence, _ = log_evidence(merged, leaf_probabilities)
     order = np.argsort(-evidence, kind="stable")
-    n_top = cap // 2
+    target = max(2, cap // 2)
+    n_top = target // 2
     top, rest = order[:n_top], order[n_top:]
     rest = rest[np.lexsort(merged.masks[rest].T[::-1])] if merged.masks.shape[1] else rest
-    starts = np.linspace(0, rest.shape[0], cap - n_top, endpoint=False).astype(np.int64)
+    starts = np.linspace(0, rest.shape[0], target - n_top, endpoint=False).astype(np.int64)
     starts = np.unique(starts)
     unions = np.bitwise_or.reduceat(merged.masks[rest], starts, axis=0)
     shift = float(merged.logw[rest].max())

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import cached_property
 from itertools import combinations
-from typing import Self
+from typing import Any, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -103,6 +104,14 @@ class FamilyStructure:
         return float(np.logaddexp.reduce(self.log_tree_counts))
 
 
+@dataclass(frozen=True, slots=True)
+class Reusable:
+    """Per-block results of a previous belief, and the leaves whose likelihood changed since."""
+
+    changed_leaves: IntArray
+    cached: dict[str, tuple[Any, ...]]
+
+
 class FamilyBelief(Belief):
     def __init__(
         self,
@@ -114,6 +123,7 @@ class FamilyBelief(Belief):
         blocks: tuple[Block, ...] | None = None,
         ghosts: tuple[Block, ...] | None = None,
         absorb_memo: dict[tuple[tuple[str, ...], tuple[str, ...]], bool] | None = None,
+        reusable: Reusable | None = None,
     ) -> None:
         super().__init__(domain, user_model)
         self.structure = structure or FamilyStructure(domain)
@@ -130,6 +140,9 @@ class FamilyBelief(Belief):
         # Whether an answer fits depends on the blocks alone, which only hypothesis answers
         # change: beliefs that share their blocks share this memo.
         self._absorb_memo = {} if absorb_memo is None else absorb_memo
+        # A correction changes one leaf per subset: the previous belief's per-block results
+        # stand for every block that does not touch those leaves.
+        self._reusable = reusable
         self.coupled = any(b.restricted for b in self.blocks)
 
     # -- derived quantities, computed once per belief
@@ -146,17 +159,29 @@ class FamilyBelief(Belief):
         p = np.exp(self.leaf_loglik - self._leaf_log_norm[:, None])
         return np.asarray(p / p.sum(axis=1, keepdims=True), dtype=np.float64)
 
+    def _kept(self, k: int, name: str) -> Any:
+        """The previous belief's result `name` for block k, if this belief's changes leave it."""
+        reusable = self._reusable
+        if reusable is None or name not in reusable.cached:
+            return None
+        if np.isin(reusable.changed_leaves, self.blocks[k].touched).any():
+            return None
+        return reusable.cached[name][k]
+
     @cached_property
     def _evidence(self) -> tuple[BlockEvidence | None, ...]:
         p = self.leaf_probabilities
-        return tuple(mix.block_evidence(b, p) if b.restricted else None for b in self.blocks)
+        return tuple(
+            None if not b.restricted else self._kept(k, "_evidence") or mix.block_evidence(b, p)
+            for k, b in enumerate(self.blocks)
+        )
 
     @cached_property
     def _stats(self) -> tuple[BlockStats | None, ...]:
         p = self.leaf_probabilities
         return tuple(
-            None if ev is None else mix.block_stats(b, ev, p)
-            for b, ev in zip(self.blocks, self._evidence, strict=True)
+            None if ev is None else self._kept(k, "_stats") or mix.block_stats(b, ev, p)
+            for k, (b, ev) in enumerate(zip(self.blocks, self._evidence, strict=True))
         )
 
     @cached_property
@@ -362,12 +387,22 @@ class FamilyBelief(Belief):
         s = self.structure
         loglik = np.asarray(loglik, dtype=np.float64)
         if isinstance(latent, RelevantFeatures):
-            return self._replace(subset_loglik=self.subset_loglik + loglik[s.masks])
+            return self._replace(
+                subset_loglik=self.subset_loglik + loglik[s.masks],
+                reusable=self._reusable_after(np.zeros(0, dtype=np.int64)),
+            )
         if isinstance(latent, LocationOf):
+            leaves = s.leaves_of(latent.obj)
             leaf_loglik = self.leaf_loglik.copy()
-            leaf_loglik[s.leaves_of(latent.obj)] += loglik
-            return self._replace(leaf_loglik=leaf_loglik)
+            leaf_loglik[leaves] += loglik
+            return self._replace(leaf_loglik=leaf_loglik, reusable=self._reusable_after(leaves))
         return self._split(latent, loglik)
+
+    def _reusable_after(self, changed_leaves: IntArray) -> Reusable | None:
+        cached: dict[str, tuple[Any, ...]] = {
+            n: self.__dict__[n] for n in ("_evidence", "_stats") if n in self.__dict__
+        }
+        return Reusable(changed_leaves, cached) if cached and self.coupled else None
 
     def _split(self, latent: AllIn, loglik: FloatArray) -> Self:
         """Every subset's block after the answer. Past the budget the least probable components
@@ -411,7 +446,7 @@ class FamilyBelief(Belief):
                 gone = mix.merge_into(gone, mix.keep(new, new_order[cap:]), 2 * cap, all_mask, p)
                 new = mix.keep(new, np.sort(new_order[:cap]))
             blocks.append(new)
-            ghosts.append(mix.merge_into(ghost, gone, mix.MAX_COMPONENTS, all_mask, p))
+            ghosts.append(mix.merge_into(ghost, gone, 2 * mix.MAX_COMPONENTS, all_mask, p))
         dropped = any(g.size for g in ghosts)
         return self._replace(blocks=tuple(blocks), ghosts=tuple(ghosts) if dropped else None)
 
