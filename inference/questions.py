@@ -25,6 +25,7 @@ from .evidence import (
     Question,
     StateQuestion,
 )
+from .latent import LocationOf
 
 Acquisition = Callable[[Belief, Sequence[Question]], FloatArray]
 QUESTION_KINDS = ("feature", "hypothesis", "state", "location")
@@ -135,10 +136,11 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
     # Every object a state or location question is about, predicted in one table.
     placed = (q.object for q in questions if isinstance(q, StateQuestion | LocationQuestion))
     about = list(dict.fromkeys(placed))
-    table_rows = belief.location_table([belief.object(name) for name in about]) if about else None
-    location_cache: dict[str, FloatArray] = {
-        name: table_rows[r] for r, name in enumerate(about) if table_rows is not None
-    }
+    if len(about) > 1:
+        table_rows = belief.location_table([belief.object(name) for name in about])
+        location_cache = {name: table_rows[r] for r, name in enumerate(about)}
+    else:
+        location_cache = {name: belief.predict(LocationOf(belief.object(name))) for name in about}
     binary: list[tuple[int, float]] = []
     hypothesis: list[tuple[int, HypothesisQuestion]] = []
     for i, q in enumerate(questions):
