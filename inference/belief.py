@@ -13,9 +13,9 @@ from typing import Self
 import numpy as np
 import numpy.typing as npt
 
-from .answers import evidence_loglik, resolve_object
+from .answers import check_object, evidence_loglik, resolve_object
 from .domain import Domain, DomainObject
-from .evidence import Evidence, UserModel
+from .evidence import Evidence, Question, UserModel
 from .latent import AllIn, Latent, LocationOf
 
 FloatArray = npt.NDArray[np.float64]
@@ -58,6 +58,13 @@ class Belief(ABC):
             dtype=np.float64,
         ).reshape(len(groups), len(location_masks))
 
+    def predict_all_in_rows(
+        self, groups: Sequence[npt.NDArray[np.int64]], location_masks: Sequence[int]
+    ) -> FloatArray:
+        """`predict_all_in` for groups given as row indices into `domain.objects`."""
+        objs = self.domain.objects
+        return self.predict_all_in([tuple(objs[int(i)] for i in g) for g in groups], location_masks)
+
     def location_table(self, objs: Sequence[DomainObject]) -> FloatArray:
         """P(best location) for many objects at once, shape (objects, locations)."""
         if not objs:
@@ -77,6 +84,22 @@ class Belief(ABC):
             for o, row in zip(chosen, table, strict=True)
         }
 
+    def absorbable(self, questions: Sequence[Question]) -> npt.NDArray[np.bool_]:
+        """Whether the engine absorbs an answer to each question exactly, within its budget.
+
+        The question ranking offers only these. An answer to another question is still absorbed,
+        approximately, with the error reported by `dropped_mass_bound`.
+        """
+        return np.ones(len(questions), dtype=bool)
+
+    def dropped_mass_bound(self) -> float:
+        """Upper bound on the posterior mass this belief dropped to stay within its budget.
+
+        It bounds the total-variation distance to the exact posterior, so every predictive
+        probability is off by at most this much. 0.0 means the belief is exact.
+        """
+        return 0.0
+
     # -- the public surface built on those
 
     def observe(self, evidence: Evidence) -> Self:
@@ -93,7 +116,11 @@ class Belief(ABC):
         return belief
 
     def object(self, obj: str | DomainObject) -> DomainObject:
-        return obj if isinstance(obj, DomainObject) else resolve_object(self.domain, obj)
+        """The domain object named `obj`, or `obj` itself once checked against the domain."""
+        if not isinstance(obj, DomainObject):
+            return resolve_object(self.domain, obj)
+        check_object(self.domain, obj)
+        return obj
 
     def location_distribution(self, obj: str | DomainObject) -> dict[str, float]:
         """P(the best location for `obj` is l), for every location l."""

@@ -13,7 +13,9 @@ from itertools import combinations
 
 import numpy as np
 
-from .answers import location_mask, noise_matrix, question_latent, resolve_object
+from ._errors import QuestionError
+from ._index import domain_index
+from .answers import answer_channel, location_mask, question_latent, resolve_object
 from .belief import Belief, FloatArray, binary_entropy, entropy_of
 from .domain import Domain
 from .evidence import (
@@ -38,7 +40,7 @@ class ScoredQuestion:
 def _check_kinds(kinds: Sequence[str]) -> None:
     for kind in kinds:
         if kind not in QUESTION_KINDS:
-            raise ValueError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
+            raise QuestionError(f"unknown question kind {kind!r}; kinds are {QUESTION_KINDS}")
 
 
 def candidate_questions(
@@ -54,11 +56,27 @@ def candidate_questions(
     and locations are the same question to the belief; only the simplest wording is kept.
     """
     _check_kinds(kinds)
+    names = tuple(scene) if scene is not None else domain.object_names
+    # A domain is immutable, so the candidates for one (object, scene, kinds) never change.
+    key = (obj, names, tuple(kinds))
+    cache = domain_index(domain).candidates
+    found = cache.get(key)
+    if found is None:
+        found = cache.put(key, tuple(_candidates(domain, obj, names, kinds)))
+    return list(found)
+
+
+def _candidates(
+    domain: Domain, obj: str, names: tuple[str, ...], kinds: Sequence[str]
+) -> list[Question]:
     target = resolve_object(domain, obj)
-    names = list(scene) if scene is not None else [o.name for o in domain.objects]
-    scene_objects = [resolve_object(domain, n) for n in names]
+    known = domain_index(domain).row_of
+    for name in names:
+        if not isinstance(name, str) or name not in known:
+            resolve_object(domain, name)  # raises, naming the object
     if target.name not in names:
-        scene_objects.append(target)
+        names = (*names, target.name)
+    index = domain_index(domain).scene(names)
     out: list[Question] = []
     if "feature" in kinds:
         out.append(FeatureQuestion(obj, domain.feature_names))
@@ -76,9 +94,7 @@ def candidate_questions(
         seen: set[tuple[tuple[str, ...], int]] = set()
         for size in range(1, len(target.features) + 1):
             for condition in combinations(target.features, size):
-                covers = tuple(
-                    o.name for o in scene_objects if all(o.value(f) == v for f, v in condition)
-                )
+                covers = index.covers(condition)
                 for (locations, label), mask in zip(targets, target_masks, strict=True):
                     key = (covers, mask)
                     if mask == full or key in seen:
@@ -117,7 +133,14 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
     """
     domain, model = belief.domain, belief.user_model
     gains = np.zeros(len(questions))
-    location_cache: dict[str, FloatArray] = {}
+    # Every object a state or location question is about, predicted in one table.
+    placed = (q.object for q in questions if isinstance(q, StateQuestion | LocationQuestion))
+    about = list(dict.fromkeys(placed))
+    if len(about) > 1:
+        table_rows = belief.location_table([belief.object(name) for name in about])
+        location_cache = {name: table_rows[r] for r, name in enumerate(about)}
+    else:
+        location_cache = {name: belief.predict(LocationOf(belief.object(name))) for name in about}
     binary: list[tuple[int, float]] = []
     hypothesis: list[tuple[int, HypothesisQuestion]] = []
     for i, q in enumerate(questions):
@@ -125,32 +148,48 @@ def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> 
             hypothesis.append((i, q))
             continue
         if isinstance(q, StateQuestion | LocationQuestion):
-            if q.object not in location_cache:
-                location_cache[q.object] = belief.predict(LocationOf(belief.object(q.object)))
             p_t = location_cache[q.object]
         else:
             p_t = belief.predict(question_latent(domain, q))
         if isinstance(q, StateQuestion):
+            if q.location not in domain.location_ids:
+                raise QuestionError(
+                    f"state question about {q.object!r} names unknown location {q.location!r}; "
+                    f"locations are {list(domain.location_ids)}"
+                )
             binary.append((i, float(p_t[domain.location_ids.index(q.location)])))
             continue
-        noise = noise_matrix(domain, q, model)
-        noise = noise / noise.sum(axis=0, keepdims=True)  # 'paper' rows are not a distribution
-        p_a = noise @ p_t
-        conditional = sum(float(p_t[t]) * entropy_of(noise[:, t]) for t in np.flatnonzero(p_t))
-        gains[i] = entropy_of(p_a) - conditional
+        noise, column_h = answer_channel(domain, q, model)
+        gains[i] = entropy_of(noise @ p_t) - float(p_t @ column_h)
     if hypothesis:
         mask_of = {
             locs: location_mask(domain, locs) for locs in {q.locations for _, q in hypothesis}
         }
-        groups = sorted({q.covers for _, q in hypothesis})
+        # Candidates of one condition share one `covers` tuple: group them by identity, since
+        # hashing a tuple of hundreds of names per question costs more than the arithmetic.
+        slot: dict[int, int] = {}
+        groups: list[tuple[str, ...]] = []
+        group_of = []
+        for _, q in hypothesis:
+            r = slot.get(id(q.covers))
+            if r is None:
+                r = slot[id(q.covers)] = len(groups)
+                groups.append(q.covers)
+            group_of.append(r)
         masks = sorted(set(mask_of.values()))
-        objs = [tuple(belief.object(n) for n in g) for g in groups]
-        table = belief.predict_all_in(objs, masks)
-        group_row = {g: r for r, g in enumerate(groups)}
+        index = domain_index(domain)
+        rows = []
+        for g in groups:
+            try:
+                rows.append(index.rows(g))
+            except KeyError:
+                for name in g:
+                    resolve_object(domain, name)  # raises, naming the object
+                raise
+        table = belief.predict_all_in_rows(rows, masks)
         mask_col = {m: c for c, m in enumerate(masks)}
-        for i, q in hypothesis:
-            p = table[group_row[q.covers], mask_col[mask_of[q.locations]]]
-            binary.append((i, float(p)))
+        for (i, q), r in zip(hypothesis, group_of, strict=True):
+            binary.append((i, float(table[r, mask_col[mask_of[q.locations]]])))
     if binary:
         idx = np.asarray([i for i, _ in binary])
         p_true = np.clip(np.asarray([p for _, p in binary]), 0.0, 1.0)
@@ -165,7 +204,13 @@ def rank_questions(
     questions: Sequence[Question],
     acquisition: Acquisition = expected_information_gain,
 ) -> list[ScoredQuestion]:
-    """Questions by decreasing score; ties keep the candidate order (feature questions first)."""
+    """Questions by decreasing score; ties keep the candidate order (feature questions first).
+
+    Questions whose answer the engine could not absorb exactly within its budget are left out.
+    """
+    fits = belief.absorbable(questions)
+    if not fits.all():
+        questions = [q for q, ok in zip(questions, fits, strict=True) if ok]
     scores = acquisition(belief, questions)
     order = np.argsort(-scores, kind="stable")
     return [ScoredQuestion(questions[i], float(scores[i])) for i in order]
