@@ -231,11 +231,12 @@ def run_one(
             gain = next((s.gain for s in ranked if s.question == question), None)
             intended = person.answer(domain, question, answer_rng)
             answer, log = reader(domain, question, intended, writer_rng)
-            try:
-                state = state.observe(answer)
-            except OverflowError:
-                # The family engine keeps coupled answers as an exact mixture with a size cap;
-                # past it the robot has to drop the answer. Counted, never silent.
+            exact_before = state.belief.dropped_mass_bound() == 0.0
+            state = state.observe(answer)
+            if exact_before and state.belief.dropped_mass_bound() > 0.0:
+                # Past its budget the family engine absorbs an answer approximately and bounds
+                # the mass it dropped; the ranking never offers such a question, so this counts
+                # answers to questions the policy chose off the ranking. Counted, never silent.
                 dropped += 1
                 log = {**log, "dropped": True}
             counts[question.kind] += 1

@@ -15,8 +15,7 @@ from inference.compiled import CompiledTrees, IntArray
 from inference.domain import Domain, DomainObject, ExplicitSpace, Leaf, Node, Split, Tree
 from inference.evidence import UserModel
 from inference.explicit import ExplicitBelief
-from inference.family import _UNRESTRICTED, FamilyBelief, FamilyStructure
-from inference.latent import LocationOf
+from inference.family import FamilyBelief, FamilyStructure
 
 from .config import ConfigError, HypothesisSpec
 
@@ -258,57 +257,9 @@ def make_scenario(
 
 
 def location_table(belief: Belief, objects: Sequence[DomainObject]) -> FloatArray:
-    """P(location | object) for many objects, rows in `objects` order.
-
-    Equal to `belief.predict(LocationOf(obj))` row by row. For a tree-family belief coupled by
-    hypothesis answers, per-object prediction recomputes every leaf's mixture for every subset;
-    here each (subset, leaf) distribution is computed once and shared by the objects in it.
-    """
-    if not isinstance(belief, FamilyBelief) or not belief.coupled or not objects:
-        return (
-            np.stack([belief.predict(LocationOf(o)) for o in objects])
-            if objects
-            else (np.zeros((0, len(belief.domain.locations))))
-        )
-    s = belief.structure
-    post = belief.subset_posterior_array
-    leaves = np.stack([s.leaves_of(o) for o in objects])
-    total = np.zeros((len(objects), s.n_locations))
-    for k in range(len(s.subsets)):
-        used, rows_of = np.unique(leaves[:, k], return_inverse=True)
-        total += post[k] * leaf_distributions(belief, k, used)[rows_of]
-    return total
-
-
-def leaf_distributions(belief: FamilyBelief, k: int, leaves: IntArray) -> FloatArray:
-    """`belief._leaf_distribution(k, leaf)` for each of `leaves` (subset k's), as rows.
-
-    The same arithmetic, element by element and in the same order, done for all the leaves at
-    once per mixture component rather than once per leaf and component: the held-out table of
-    a coupled belief needs hundreds of leaves, and the engine's per-leaf loop over components
-    was most of an episode's time. Exactly equal to the engine's (a test holds it to that).
-    """
-    base = belief.leaf_probabilities[leaves]
-    components = belief.components[k]
-    if components == _UNRESTRICTED:
-        return np.asarray(base, dtype=np.float64)
-    row_of = {int(leaf): i for i, leaf in enumerate(leaves.tolist())}
-    bits = np.arange(base.shape[1])
-    out = np.zeros_like(base)
-    for r, (_, restrictions) in zip(belief._responsibilities[k], components, strict=True):
-        restricted = [(row_of[leaf], mask) for leaf, mask in restrictions if leaf in row_of]
-        if not restricted:
-            out += r * base
-            continue
-        free = np.ones(len(base), dtype=bool)
-        free[[i for i, _ in restricted]] = False
-        out[free] += r * base[free]
-        for i, mask in dict(restricted).items():
-            row = np.where((mask >> bits) & 1 == 1, base[i], 0.0)
-            row_total = row.sum()
-            if row_total > 0:
-                out[i] += r * row / row_total
-    return np.asarray(out, dtype=np.float64)
+    """P(location | object) for many objects, rows in `objects` order: the engine's own
+    vectorised table (equal to `belief.predict(LocationOf(obj))` row by row)."""
+    return belief.location_table(list(objects))
 
 
 def scenario_key(domain: str, objects_per_episode: int | None) -> str:

@@ -15,7 +15,6 @@ import pytest
 
 import inference as inf
 from evals import experiment as ex
-from evals.experiment.scenarios import leaf_distributions
 from evals.experiment.states import ScenarioStates
 from inference.latent import LocationOf
 
@@ -322,24 +321,11 @@ def _coupled_family_scenario() -> tuple[ex.Scenario, inf.FamilyBelief]:
     return s, belief
 
 
-def test_leaf_distributions_are_the_engines_to_the_bit():
-    """The held-out table mirrors `FamilyBelief._leaf_distribution` for many leaves at once;
-    seeded results stay identical only while it does the very same arithmetic."""
+def test_heldout_table_is_the_engines_table_on_a_coupled_family():
     s, belief = _coupled_family_scenario()
-    structure = belief.structure
-    leaves = np.stack([structure.leaves_of(o) for o in s.heldout])
-    for k in range(len(structure.subsets)):
-        used = np.unique(leaves[:, k])
-        expected = np.stack([belief._leaf_distribution(k, int(leaf)) for leaf in used])
-        assert np.array_equal(leaf_distributions(belief, k, used), expected), k
-    post = belief.subset_posterior_array
-    one_by_one = []
-    for obj in s.heldout:
-        total = np.zeros(structure.n_locations)
-        for k, leaf in enumerate(structure.leaves_of(obj)):
-            total += post[k] * belief._leaf_distribution(k, int(leaf))
-        one_by_one.append(total)
-    assert np.array_equal(ex.location_table(belief, s.heldout), np.stack(one_by_one))
+    one_by_one = np.stack([belief.predict(LocationOf(o)) for o in s.heldout])
+    np.testing.assert_allclose(ex.location_table(belief, s.heldout), one_by_one, atol=1e-12)
+    np.testing.assert_allclose(s.heldout_table(belief), one_by_one, atol=1e-12)
 
 
 def test_explicit_heldout_table_matches_predict():

@@ -245,5 +245,5 @@ def test_a_family_too_big_for_the_leaf_budget_is_refused():
         {"name": "one", "features": {f"f{i}": f"v{i}0" for i in range(4)}},
     ]
     data["hypotheses"] = {"family": "all-trees", "max_features": 4}
-    with pytest.raises(inf.DomainError, match="max_features.*leaves"):
+    with pytest.raises(inf.DomainError, match="wide.json.*104060400 leaves.*max_features"):
         inf.parse_domain(data, source="wide.json")
