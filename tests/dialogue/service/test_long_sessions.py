@@ -34,7 +34,9 @@ def inline_family(n_objects: int, seed: int) -> dict:
 @pytest.fixture
 def client(tmp_path):
     settings = Settings(database_url=f"sqlite:///{tmp_path / 'long.db'}", load_model=False)
-    with TestClient(create_app(settings, language=Language(None))) as c:
+    with TestClient(
+        create_app(settings, language=Language(None)), base_url="http://127.0.0.1"
+    ) as c:
         yield c
 
 
