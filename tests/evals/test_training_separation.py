@@ -40,3 +40,66 @@ def test_the_calibration_records_its_provenance():
     data = json.loads((ROOT / "dialogue" / "adapters" / "parse_calibration.json").read_text())
     text = json.dumps(data)
     assert "seed" in text and "sha256" in text
+
+
+def _eval_answers() -> dict[str, str]:
+    out = {}
+    for name in EVAL_FILES:
+        for line in (ROOT / "evals" / "datasets" / name).read_text().splitlines():
+            out[norm(json.loads(line)["answer"])] = name
+    return out
+
+
+def test_no_eval_answer_is_in_the_fine_tuning_corpus():
+    from dialogue.parsing.training.corpus import generate_corpus
+
+    evals = _eval_answers()
+    # The shipped adapter's draw (see its manifest: --rows 1800 --seed 0), another seed, and dev.
+    rows = generate_corpus(1800, np.random.default_rng(0))
+    rows += generate_corpus(1500, np.random.default_rng(1))
+    rows += generate_corpus(500, np.random.default_rng(0), dev=True)
+    for row in rows:
+        answer = norm(row["answer"])
+        assert answer not in evals, f"{evals[answer]}: {answer!r} is also a corpus answer"
+
+
+def test_no_held_out_concept_word_is_in_the_fine_tuning_corpus():
+    import re
+
+    from dialogue.parsing.training.corpus import generate_corpus
+
+    raw = json.loads((ROOT / "evals" / "datasets" / "unseen_concepts.json").read_text())
+    terms = [
+        term
+        for key, features in raw.items()
+        if not key.startswith("_")
+        for name, words in features.items()
+        for term in (name, *words)
+    ]
+    patterns = [
+        re.compile(
+            r"(?<![a-z0-9])"
+            + r"[\s_-]+".join(map(re.escape, re.split(r"[\s_-]+", t)))
+            + r"(?![a-z0-9])",
+            re.IGNORECASE,
+        )
+        for t in terms
+    ]
+    rows = generate_corpus(1800, np.random.default_rng(0))
+    rows += generate_corpus(300, np.random.default_rng(0), dev=True)
+    for row in rows:
+        text = json.dumps(row)
+        for term, pattern in zip(terms, patterns, strict=True):
+            assert not pattern.search(text), f"{term!r} is in a corpus row: {row['answer']!r}"
+
+
+def test_dev_concepts_never_appear_in_training_rows():
+    from dialogue.parsing.training.corpus import concepts, generate_corpus, is_dev_concept
+
+    dev = {c.name for c in concepts() if is_dev_concept(c.name)}
+    train = {c.name for c in concepts()} - dev
+    assert 0.08 * len(concepts()) <= len(dev) <= 0.2 * len(concepts())
+    for row in generate_corpus(1000, np.random.default_rng(3)):
+        assert not dev & set(row["feature_values"]), row["feature_values"]
+    for row in generate_corpus(200, np.random.default_rng(3), dev=True):
+        assert not train & set(row["feature_values"]), row["feature_values"]

@@ -1,0 +1,182 @@
+"""The fine-tuned model's reading: one yes/no check per feature, location or answer, scored at once.
+
+The prompt is short and plain (no few-shot turns): the object, the question and the answer
+(`prompts/parse_items.j2`), after a fixed one-line instruction (`prompts/parse_item_prefix.j2`)
+that the model caches. Each check (`prompts/parse_item.j2`) is a continuation of that prompt
+ending in " yes" or " no" (" unsure" too for a yes/no question), so one `LanguageModel.score`
+call scores every check of an answer over the shared prompt. A check's two continuations differ
+only in their last token, so the difference of their scores is the log-odds of that token.
+
+From the checks to the closed set (exact, no tuning):
+
+- `c` = P(the answer answers the question), from the clarity check; P(unclear) = 1 - c.
+- features: each offered feature f is said to matter with probability p_f, independently, so a
+  subset S has P(S) = c * prod_{f in S} p_f * prod_{f not in S} (1 - p_f). These sum to c.
+- confirm: P(v) = c * softmax(score(yes), score(no), score(unsure))[v].
+- location: each location l is picked with probability p_l, independently, conditioned on exactly
+  one being picked: P(l) = c * odds_l / sum_m odds_m, with odds_l = p_l / (1 - p_l).
+
+Working with any number of features and any names, it has no bias against long labels (every
+check ends in one token).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+from dialogue.model.prompts import render
+from dialogue.model.seam import LanguageModel
+from dialogue.parsing._asked import (
+    MAX_ANSWER_CHARS,
+    AskConfirm,
+    Asked,
+    AskFeatures,
+    AskLocation,
+    ParseContext,
+    ParseError,
+)
+from dialogue.parsing._output import candidates
+
+YES, NO, UNSURE = " yes", " no", " unsure"
+CONFIRM_REPLIES = (YES, NO, UNSURE)
+
+
+@dataclass(frozen=True, slots=True)
+class Check:
+    """One check of an answer: its text (a continuation of the prompt) and the replies allowed."""
+
+    kind: str  # "clear", "feature", "confirm" or "location"
+    subject: str  # the feature name or location id; "" for clear/confirm
+    text: str
+    replies: tuple[str, ...]
+
+
+def _display(name: str) -> str:
+    return name.replace("_", " ")
+
+
+def _clean(text: str) -> str:
+    t = text[:MAX_ANSWER_CHARS].replace("<|", "< |").replace("|>", "| >")
+    return " ".join(t.split())
+
+
+@cache
+def item_prefix() -> str:
+    """The fixed instruction every prompt starts with (cached by the model)."""
+    return render("parse_item_prefix.j2")
+
+
+def item_prompt(answer: str, asked: Asked, context: ParseContext) -> str:
+    """The per-answer part: object, question and answer."""
+    return render(
+        "parse_items.j2",
+        kind=asked.kind,
+        object_name=_clean(context.object_name),
+        object_features=[(_display(k), _clean(v)) for k, v in context.object_features],
+        features=[_display(f) for f in asked.features] if isinstance(asked, AskFeatures) else [],
+        question=_clean(asked.text) if isinstance(asked, AskConfirm) else "",
+        locations=[_clean(lb) for _, lb in asked.locations]
+        if isinstance(asked, AskLocation)
+        else [],
+        answer=_clean(answer),
+    )
+
+
+@cache
+def _check_text(item: str, label: str) -> str:
+    return render("parse_item.j2", item=item, label=label).rstrip("\n")
+
+
+def checks(asked: Asked) -> tuple[Check, ...]:
+    """Every check of a question, the clarity check first."""
+    yes_no = (YES, NO)
+    out = [Check("clear", "", _check_text("clear", ""), yes_no)]
+    if isinstance(asked, AskFeatures):
+        for f in asked.features:
+            out.append(Check("feature", f, _check_text("feature", _display(f)), yes_no))
+    elif isinstance(asked, AskConfirm):
+        out.append(Check("confirm", "", _check_text("confirm", ""), CONFIRM_REPLIES))
+    else:
+        for loc_id, label in asked.locations:
+            out.append(Check("location", loc_id, _check_text("location", _clean(label)), yes_no))
+    return tuple(out)
+
+
+def check_log_probs(
+    model: LanguageModel, answer: str, asked: Asked, context: ParseContext
+) -> list[list[float]]:
+    """For each check, the normalised log-probabilities of its replies (one `score` call)."""
+    items = checks(asked)
+    continuations = [c.text + r for c in items for r in c.replies]
+    scores = model.score(item_prefix(), item_prompt(answer, asked, context), continuations)
+    if len(scores) != len(continuations) or not all(math.isfinite(s) for s in scores):
+        raise ParseError(f"the model returned {len(scores)} scores for {len(continuations)} checks")
+    out: list[list[float]] = []
+    i = 0
+    for c in items:
+        row = scores[i : i + len(c.replies)]
+        i += len(c.replies)
+        top = max(row)
+        total = top + math.log(sum(math.exp(s - top) for s in row))
+        out.append([s - total for s in row])
+    return out
+
+
+def distribution(asked: Asked, replies: Sequence[Sequence[float]]) -> list[float]:
+    """The closed-set distribution over `candidates(asked)` from the checks' log-probabilities
+    (see the module docstring for the rule)."""
+    clear = math.exp(replies[0][0])
+    cands = candidates(asked)
+    if isinstance(asked, AskFeatures):
+        p = {f: math.exp(r[0]) for f, r in zip(asked.features, replies[1:], strict=True)}
+        out = []
+        for cand in cands:
+            if cand is None:
+                out.append(1.0 - clear)
+                continue
+            chosen = set(cand)
+            prob = clear
+            for f, pf in p.items():
+                prob *= pf if f in chosen else 1.0 - pf
+            out.append(prob)
+        return out
+    if isinstance(asked, AskConfirm):
+        return [clear * math.exp(x) for x in replies[1]] + [1.0 - clear]
+    # Odds from log-probabilities, kept finite where a check is (numerically) certain.
+    odds = [math.exp(min(r[0] - r[1], 50.0)) for r in replies[1:]]
+    total = sum(odds)
+    return [clear * o / total for o in odds] + [1.0 - clear]
+
+
+def item_log_probs(
+    model: LanguageModel, answer: str, asked: Asked, context: ParseContext
+) -> tuple[float, ...]:
+    """The model's log-probability of every candidate of `asked`, floored away from -inf."""
+    probs = distribution(asked, check_log_probs(model, answer, asked, context))
+    return tuple(math.log(max(p, 1e-9)) for p in probs)
+
+
+def check_targets(asked: Asked, expected: dict[str, object]) -> list[tuple[Check, str]]:
+    """The reply each check should get for a labelled answer (the training targets).
+
+    An unclear answer trains only its clarity check: whether a feature "mattered" in an answer
+    that says nothing is not a question with an answer.
+    """
+    items = checks(asked)
+    if expected.get("unclear"):
+        return [(items[0], NO)]
+    targets = [(items[0], YES)]
+    for c in items[1:]:
+        if c.kind == "feature":
+            features = expected.get("features")
+            if not isinstance(features, list):
+                raise ParseError(f"a features answer needs 'features', got {expected!r}")
+            targets.append((c, YES if c.subject in features else NO))
+        elif c.kind == "confirm":
+            targets.append((c, " " + str(expected["answer"])))
+        else:
+            targets.append((c, YES if c.subject == expected.get("location") else NO))
+    return targets
