@@ -208,6 +208,13 @@ def _train_parser(args: argparse.Namespace) -> int:
     )
 
 
+def _train_adapter(args: argparse.Namespace, rest: list[str]) -> int:
+    """Fine-tune the parser adapter (LoRA) on the generated corpus (not run by setup or CI)."""
+    from dialogue.parsing.training.adapter import main as adapter_main
+
+    return adapter_main(rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clarify", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -288,6 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("what", choices=["parse"])
     ev.set_defaults(run_rest=_eval)
+
+    adapter = sub.add_parser(
+        "train-adapter",
+        help="fine-tune the parser's LoRA adapter (clarify train-adapter --help)",
+        add_help=False,
+    )
+    adapter.set_defaults(run_rest=_train_adapter)
 
     exp = sub.add_parser(
         "experiment", help="the paper's experiment grid (clarify experiment --help)", add_help=False

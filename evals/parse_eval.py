@@ -1,11 +1,18 @@
 """`clarify eval parse`: run an answer parser over a JSONL file of cases and report.
 
     python -m evals.parse_eval --dataset evals/datasets/handwritten.jsonl --out runs/parse \
-        [--parser lm|lm-only|grounded|substring|zero-shot] [--fail-under 0.95]
+        [--parser lm|lm-only|few-shot|few-shot-only|grounded|substring|zero-shot] \
+        [--fail-under 0.95]
+
+`lm` is grounding with the fine-tuned model's checks on every answer (`ModelParser`, the parser
+adapter merged into SmolLM2), `lm-only` that model alone; `few-shot` and `few-shot-only` are the
+earlier few-shot stage (`LMParser`) with grounding, or alone.
 
 Writes to the output folder: `report.json` (exact-match accuracy overall, by question kind and by
 domain; per-feature precision/recall/F1; the confusion of parsed against expected labels;
-latency p50/p95 in ms; mean log-probability of the expected reading), `errors.jsonl` (one line
+latency p50/p95 in ms; mean log-probability of the expected reading; accuracy by case category;
+and, for a parser other than grounding, how many outcomes it changes, fixes and breaks against
+grounding alone), `errors.jsonl` (one line
 per miss) and `confusion.png`. Exits 1 when accuracy is below --fail-under, 2 on bad input.
 """
 
@@ -31,7 +38,7 @@ from dialogue.parsing import (
 )
 from dialogue.parsing.cases import EvalCase, EvalCaseError, load_cases
 
-PARSERS = ("lm", "lm-only", "grounded", "substring", "zero-shot")
+PARSERS = ("lm", "lm-only", "few-shot", "few-shot-only", "grounded", "substring", "zero-shot")
 
 
 def make_parser(name: str, threads: int = 2) -> AnswerParser:
@@ -41,8 +48,13 @@ def make_parser(name: str, threads: int = 2) -> AnswerParser:
         from evals.baselines import SubstringParser
 
         return SubstringParser()
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.transformers_backend import load_model, parser_adapter_dir
 
+    if name in ("lm", "lm-only"):
+        from dialogue.parsing import ModelParser
+
+        tuned = load_model(threads=threads, dtype="float32", adapter=parser_adapter_dir())
+        return ModelParser(tuned, mode="combined" if name == "lm" else "lm-only")
     model = load_model(threads=threads, dtype="float32")
     if name == "zero-shot":
         from evals.baselines import ZeroShotParser
@@ -50,7 +62,9 @@ def make_parser(name: str, threads: int = 2) -> AnswerParser:
         return ZeroShotParser(model)
     from dialogue.parsing import LMParser
 
-    return LMParser(model, mode="combined" if name == "lm" else "lm-only")
+    parser = LMParser(model, mode="combined" if name == "few-shot" else "lm-only")
+    parser.name = name
+    return parser
 
 
 def _label_text(label: dict[str, Any]) -> str:
@@ -98,6 +112,8 @@ def evaluate(
     feature_counts: dict[str, Counter[str]] = defaultdict(Counter)
     errors: list[dict[str, Any]] = []
     log_probs: list[float] = []
+    grounded = GroundedParser() if parser.name != "grounded" else None
+    against: Counter[str] = Counter()
     for case in tqdm(cases, desc=f"parse ({parser.name})", file=sys.stderr, disable=not progress):
         start = time.perf_counter()
         parsed = parser.parse(case.answer, case.asked, case.context)
@@ -105,7 +121,17 @@ def evaluate(
         predicted = expected_label(parsed.kind, parsed.value)
         ok = predicted == case.expected
         log_probs.append(math.log(_prob_of(parsed, case.expected)))
-        for key in ("all", f"kind:{case.asked.kind}", f"domain:{case.domain}"):
+        if grounded is not None:
+            base = grounded.parse(case.answer, case.asked, case.context)
+            base_ok = expected_label(base.kind, base.value) == case.expected
+            against["changed"] += int(base.value != parsed.value)
+            against["fixed"] += int(ok and not base_ok)
+            against["broken"] += int(base_ok and not ok)
+            against["grounded_correct"] += int(base_ok)
+        keys = ["all", f"kind:{case.asked.kind}", f"domain:{case.domain}"]
+        if case.category is not None:
+            keys.append(f"category:{case.category}")
+        for key in keys:
             totals[key] += 1
             correct[key] += int(ok)
         confusion[_label_text(case.expected)][_label_text(predicted)] += 1
@@ -158,6 +184,7 @@ def evaluate(
         "accuracy": round(correct["all"] / totals["all"], 4) if totals["all"] else 0.0,
         "accuracy_by_kind": acc("kind:"),
         "accuracy_by_domain": acc("domain:"),
+        "accuracy_by_category": acc("category:"),
         "per_feature": per_feature,
         "confusion": {e: dict(sorted(p.items())) for e, p in sorted(confusion.items())},
         "latency_ms": {
@@ -167,6 +194,8 @@ def evaluate(
         },
         "mean_log_prob_expected": round(sum(log_probs) / len(log_probs), 4),
     }
+    if grounded is not None:
+        report["against_grounding"] = dict(against)
     return report, errors
 
 

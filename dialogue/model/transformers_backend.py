@@ -346,8 +346,14 @@ def load_model(
     threads: int = 2,
     dtype: Dtype = "bfloat16",
     quantize: bool = False,
+    adapter: str | os.PathLike[str] | None = None,
 ) -> TransformersModel:
     """Load SmolLM2-135M-Instruct from the conversion cache (converting the GGUF file once).
+
+    `adapter` is a folder holding a LoRA adapter and its manifest (`dialogue/adapters/
+    parser-lora`, see `parser_adapter_dir`): its low-rank updates are merged into the weights at
+    load, so a call costs what it costs without one. The merged model is the parser's; phrasing
+    keeps a model loaded without it.
 
     `quantize` applies int8 dynamic quantisation to the decoder's linear layers (float32 only).
     It is not the default: on our ranking checks it moved scores by up to 10 nats and reordered
@@ -360,7 +366,69 @@ def load_model(
     if threads < 1:
         raise ModelError(f"threads must be at least 1, got {threads}")
     with _collector_paused():
-        return _load(cache_dir, threads, dtype, quantize)
+        model = _load(cache_dir, threads, dtype, quantize)
+        if adapter is not None:
+            merge_adapter(model.hf_model, Path(adapter))
+            model.name += " + " + Path(adapter).name
+        return model
+
+
+def parser_adapter_dir() -> Path:
+    """The shipped parser adapter's folder (`dialogue/adapters/parser-lora`)."""
+    return Path(__file__).resolve().parents[1] / "adapters" / "parser-lora"
+
+
+def merge_adapter(hf_model: Any, directory: Path) -> None:
+    """Merge a LoRA adapter into `hf_model` in place: W += (alpha / r) * B @ A per module.
+
+    The adapter file must match the sha256 its manifest records. The sum is formed in float32 and
+    rounded once to the weight's dtype (the same as merging in float32, then casting).
+    """
+    import hashlib
+    import json
+
+    import torch
+    from safetensors.torch import load_file
+
+    manifest_path = directory / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+        path = directory / str(manifest["adapter_file"])
+        data = path.read_bytes()
+        scale = float(manifest["hyperparameters"]["scale"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ModelError(f"could not read the adapter in {directory}: {exc}") from exc
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != manifest.get("adapter_sha256"):
+        raise ModelError(
+            f"adapter {path} has sha256 {digest}, its manifest records "
+            f"{manifest.get('adapter_sha256')!r}"
+        )
+    tensors = load_file(str(path))
+    modules = dict(hf_model.named_modules())
+    merged = 0
+    with torch.no_grad():
+        for key, a in tensors.items():
+            if not key.endswith(".lora_A.weight"):
+                continue
+            stem = key[: -len(".lora_A.weight")]
+            b = tensors.get(stem + ".lora_B.weight")
+            name = stem.removeprefix("base_model.model.")
+            module = modules.get(name)
+            if b is None or module is None or not hasattr(module, "weight"):
+                raise ModelError(f"adapter {path}: {key!r} fits no module of the model")
+            weight = module.weight
+            delta = scale * (b.float() @ a.float())
+            if delta.shape != weight.shape:
+                raise ModelError(
+                    f"adapter {path}: {key!r} has shape {tuple(delta.shape)}, the module "
+                    f"{tuple(weight.shape)}"
+                )
+            weight.copy_((weight.float() + delta).to(weight.dtype))
+            merged += 1
+    if merged == 0:
+        raise ModelError(f"adapter {path} holds no LoRA weights")
+    logger.info("merged %d LoRA modules from %s", merged, path)
 
 
 @contextlib.contextmanager

@@ -7,9 +7,11 @@ Two stages, combined by a small calibrated rule:
    ("not the colour", "the colour doesn't matter"), none/all answers, self-corrections, yes/no/
    unsure words, location-label words, and answers that cannot be read (gibberish, "can you
    repeat", attempts to instruct the model). It gives a distribution over every candidate.
-2. **The language model** (optional) scores every candidate's label as a continuation of a
-   few-shot prompt whose instructions are a fixed prefix (cached by the model), so only the
-   per-answer part is computed.
+2. **The language model** (optional), in one of two readers: `ModelParser` asks the fine-tuned
+   model (the parser adapter merged into SmolLM2) one yes/no check per feature, location or
+   answer on every answer (`_items`); `LMParser` scores every candidate's label as a
+   continuation of a few-shot prompt, when grounding is unsure. Both prompts have a fixed prefix
+   (cached by the model), so only the per-answer part is computed.
 
 The two are combined as softmax(w_ground * log P_ground + w_lm * log P_lm + biases), with
 coefficients fit on templated synthetic answers (`dialogue/adapters/parse_calibration.json`).
@@ -44,7 +46,9 @@ from dialogue.parsing._calibration import (
     load_calibration,
 )
 from dialogue.parsing._grounding import Grounding, ground
+from dialogue.parsing._items import check_log_probs, checks, distribution, item_log_probs
 from dialogue.parsing._lm import END_OF_TURN, candidate_label, lm_log_probs, prompt_parts
+from dialogue.parsing._model_parser import ModelParser, grounding_decides, load_items_calibration
 from dialogue.parsing._normalise import normalise
 from dialogue.parsing._output import (
     ParsedAnswer,
@@ -74,18 +78,25 @@ __all__ = [
     "Grounding",
     "Kind",
     "LMParser",
+    "ModelParser",
     "ParseContext",
     "ParseError",
     "ParsedAnswer",
     "asked_for",
     "candidate_label",
     "candidates",
+    "check_log_probs",
+    "checks",
     "combine",
     "concepts_of",
+    "distribution",
     "expected_label",
     "ground",
+    "grounding_decides",
+    "item_log_probs",
     "lm_log_probs",
     "load_calibration",
+    "load_items_calibration",
     "make_parsed",
     "normalise",
     "parse_answer",

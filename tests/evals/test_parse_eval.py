@@ -140,3 +140,24 @@ def test_unknown_domain_falls_back_to_the_objects_values(tmp_path: Path) -> None
     )
     dish = load_domain("dishwasher")
     assert cases[0].context.values_of("material") == dish.feature("material").values
+
+
+def test_report_has_accuracy_by_category_and_the_outcomes_changed_against_grounding(
+    tmp_path: Path,
+) -> None:
+    rows = [{**case, "category": "plain" if i < 2 else "hard"} for i, case in enumerate(CASES)]
+    out = tmp_path / "out"
+    code = parse_eval.main(
+        ["--dataset", str(_write(tmp_path, rows)), "--out", str(out), "--no-progress"],
+        parser=SubstringParser(),
+    )
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["accuracy_by_category"]) == {"plain", "hard"}
+    against = report["against_grounding"]
+    # grounding reads all four; the substring baseline misses t1, so it breaks at least that one
+    assert against["grounded_correct"] == 4
+    assert against["broken"] >= 1 and against["fixed"] == 0
+    assert against["changed"] >= against["broken"]
+    errors = {json.loads(line)["id"] for line in (out / "errors.jsonl").read_text().splitlines()}
+    assert against["broken"] == len(errors)

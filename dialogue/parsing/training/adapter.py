@@ -90,7 +90,9 @@ def _batch_loss(model: Any, batch: list[tuple[list[int], int]], pad_id: int) -> 
     last = torch.tensor([len(ids) - 1 for ids, _ in batch])
     targets = torch.tensor([t for _, t in batch])
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        hidden = model.base_model.model.model(input_ids=input_ids, attention_mask=mask)
+        hidden = model.base_model.model.model(
+            input_ids=input_ids, attention_mask=mask, use_cache=False
+        )
         picked = hidden.last_hidden_state[torch.arange(len(batch)), last]
         logits = model.base_model.model.lm_head(picked).float()
     return torch.nn.functional.cross_entropy(logits, targets)
@@ -105,6 +107,9 @@ def load_base(threads: int) -> tuple[Any, Any, str]:
     from dialogue.model.weights import sha256_file as weights_sha
 
     torch.set_num_threads(threads)
+    # LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
+    # denormal arithmetic on CPU is many times slower.
+    torch.set_flush_denormal(True)
     directory = ensure_converted(None)
     tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
     model = AutoModelForCausalLM.from_pretrained(
@@ -176,7 +181,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         optimiser.step()
         scheduler.step()
         step += 1
-        running.append(float(loss))
+        running.append(float(loss.detach()))
         if step % args.log_every == 0 or step == args.steps:
             mean = sum(running) / len(running)
             curve.append([step, round(mean, 4)])
@@ -229,6 +234,48 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     if ckpt.is_file() and not args.keep_checkpoint:
         ckpt.unlink()
+    if args.dev_rows > 0:
+        manifest = record_dev_score(out, args.dev_rows, args.seed, args.threads)
+    return manifest
+
+
+def dev_score(model: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Exact-match accuracy of the model alone (`ModelParser`, lm-only) on corpus rows."""
+    from collections import Counter
+
+    from dialogue.parsing._model_parser import ModelParser
+    from dialogue.parsing._output import expected_label
+
+    parser = ModelParser(model, mode="lm-only")
+    right: Counter[str] = Counter()
+    total: Counter[str] = Counter()
+    for row in rows:
+        asked, context = row_inputs(row)
+        parsed = parser.parse(row["answer"], asked, context)
+        ok = expected_label(parsed.kind, parsed.value) == row["expected"]
+        for key in ("all", f"kind:{asked.kind}", f"style:{row['style']}"):
+            total[key] += 1
+            right[key] += int(ok)
+    return {k: round(right[k] / total[k], 4) for k in sorted(total)} | {"n": total["all"]}
+
+
+def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, Any]:
+    """Score the adapter in `out` on `n` rows of the held-out dev concepts (never trained on)
+    and record it in its manifest."""
+    from dialogue.model.transformers_backend import load_model
+
+    model = load_model(threads=threads, dtype="float32", adapter=out)
+    rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True)
+    manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
+    manifest["dev_score"] = dev_score(model, rows)
+    manifest["dev_corpus"] = {
+        "rows": n,
+        "seed": seed + 1000,
+        "concepts": "held out (corpus.is_dev_concept)",
+        "sha256": corpus_hash(rows),
+        "reader": "ModelParser lm-only, float32",
+    }
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest
 
 
@@ -245,6 +292,13 @@ def build_arg_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-every", type=int, default=10)
     ap.add_argument("--checkpoint-every", type=int, default=25)
     ap.add_argument("--keep-checkpoint", action="store_true")
+    ap.add_argument(
+        "--dev-rows", type=int, default=200, help="dev-concept answers to score the adapter on"
+    )
+    ap.add_argument("--no-dev", dest="dev_rows", action="store_const", const=0)
+    ap.add_argument(
+        "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
+    )
     ap.add_argument("--work-dir", default="runs/adapter")
     ap.add_argument("--out", default="dialogue/adapters/parser-lora")
     return ap
@@ -254,6 +308,10 @@ def main(argv: list[str] | None = None) -> int:
     raw = list(sys.argv[1:] if argv is None else argv)
     args = build_arg_parser().parse_args(raw)
     args.argv = raw
+    if args.score_only:
+        score = record_dev_score(Path(args.out), args.dev_rows, args.seed, args.threads)
+        print(f"dev score: {score['dev_score']}")
+        return 0
     manifest = train(args)
     print(
         f"adapter written to {args.out} ({manifest['adapter_bytes'] / 1e6:.1f} MB) in "

@@ -1,0 +1,85 @@
+"""The parser that consults the fine-tuned model on every free-text answer.
+
+The model (SmolLM2 with the parser adapter merged, `load_model(adapter=parser_adapter_dir())`)
+reads the answer through its per-check yes/no replies (`_items`). Grounding keeps what it is
+exactly right about:
+
+- an attempt to instruct the model, or an empty answer, is "unclear" whatever the model says;
+- gibberish with no evidence is "unclear";
+- otherwise grounding's distribution and the model's are combined by the calibrated rule of
+  `combine` (coefficients in `dialogue/adapters/parse_calibration_items.json`, fit on the fine-
+  tuning corpus's dev concepts only), so an exact name, value or label that grounding found
+  weighs in with the model's reading.
+
+Mode "lm-only" returns the model's distribution alone (for measuring the model).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from typing import Literal
+
+from dialogue.model.seam import LanguageModel
+from dialogue.parsing._asked import Asked, ParseContext, ParseError
+from dialogue.parsing._calibration import Calibration, combine, load_calibration
+from dialogue.parsing._grounding import Grounding, ground
+from dialogue.parsing._items import item_log_probs
+from dialogue.parsing._output import ParsedAnswer, make_parsed
+
+ITEMS_CALIBRATION_FILE = "parse_calibration_items.json"
+# Before a fit: the two readings weigh the same.
+DEFAULT_ITEMS_CALIBRATION = Calibration(
+    (1.0, 1.0, 0.0, 0.0), (1.0, 1.0, 0.0, 0.0), (1.0, 1.0, 0.0, 0.0), gate=1.0
+)
+
+
+def load_items_calibration() -> Calibration:
+    """The shipped coefficients for the model parser, or equal weights when none are shipped."""
+    path = resources.files("dialogue") / "adapters" / ITEMS_CALIBRATION_FILE
+    if not path.is_file():
+        return DEFAULT_ITEMS_CALIBRATION
+    return load_calibration(json.loads(path.read_text(encoding="utf-8")))
+
+
+def grounding_decides(grounding: Grounding) -> bool:
+    """Whether grounding's verdict stands without the model: attacks, empty text, gibberish."""
+    flags = grounding.flags
+    if "injection" in flags or "empty" in flags:
+        return True
+    return "gibberish" in flags and "no-evidence" in flags
+
+
+class ModelParser:
+    """Grounding with the fine-tuned model's checks on every answer (or the model alone)."""
+
+    def __init__(
+        self,
+        model: LanguageModel,
+        calibration: Calibration | None = None,
+        mode: Literal["combined", "lm-only"] = "combined",
+    ) -> None:
+        if mode not in ("combined", "lm-only"):
+            raise ParseError(f"mode must be 'combined' or 'lm-only', got {mode!r}")
+        self.model = model
+        self.calibration = calibration if calibration is not None else load_items_calibration()
+        self.mode = mode
+        self.name = "lm" if mode == "combined" else "lm-only"
+
+    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
+        if self.mode == "lm-only":
+            lm = item_log_probs(self.model, answer, asked, context)
+            return make_parsed(asked, [math.exp(x) for x in lm])
+        g = ground(answer, asked, context)
+        if grounding_decides(g):
+            return make_parsed(asked, g.probs)
+        lm = item_log_probs(self.model, answer, asked, context)
+        logs = combine(asked, g.log_probs, lm, self.calibration.for_kind(asked.kind))
+        return make_parsed(asked, [math.exp(x) for x in logs])
+
+    def features(
+        self, answer: str, asked: Asked, context: ParseContext
+    ) -> tuple[Grounding, tuple[float, ...]]:
+        """(grounding, model log-probabilities): the inputs of the combination."""
+        return ground(answer, asked, context), item_log_probs(self.model, answer, asked, context)
