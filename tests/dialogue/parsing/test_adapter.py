@@ -1,0 +1,56 @@
+"""The parser adapter: the committed one matches its manifest; a smoke training runs end to end."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dialogue.parsing.training.adapter import ADAPTER_FILE, MANIFEST_FILE, main
+from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
+from tests.paths import ROOT
+
+SHIPPED = ROOT / "dialogue" / "adapters" / "parser-lora"
+
+
+def _manifest(folder: Path) -> dict[str, object]:
+    return json.loads((folder / MANIFEST_FILE).read_text(encoding="utf-8"))
+
+
+def test_the_committed_adapter_matches_its_manifest() -> None:
+    manifest = _manifest(SHIPPED)
+    data = (SHIPPED / ADAPTER_FILE).read_bytes()
+    assert hashlib.sha256(data).hexdigest() == manifest["adapter_sha256"]
+    assert len(data) == manifest["adapter_bytes"] <= 25_000_000
+    for key in ("base_weights_sha256", "seed", "steps", "hyperparameters", "command"):
+        assert manifest.get(key) not in (None, "", {}), key
+    curve = manifest["loss_curve"]
+    assert isinstance(curve, list) and curve[-1][0] == manifest["steps"]
+    assert "dev_score" in manifest
+
+
+def test_the_manifest_corpus_hash_is_reproduced_by_the_generator() -> None:
+    manifest = _manifest(SHIPPED)
+    rows = generate_corpus(int(manifest["corpus_rows"]), np.random.default_rng(manifest["seed"]))
+    assert corpus_hash(rows) == manifest["corpus_sha256"]
+
+
+@pytest.mark.model
+def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
+    from dialogue.model.transformers_backend import load_model
+
+    out = tmp_path / "lora"
+    args = ["--rows", "6", "--steps", "2", "--batch", "4", "--rank", "4", "--alpha", "8"]
+    code = main([*args, "--work-dir", str(tmp_path / "work"), "--out", str(out), "--no-dev"])
+    assert code == 0
+    manifest = _manifest(out)
+    assert manifest["steps"] == 2 and len(manifest["loss_curve"]) == 1
+    data = (out / ADAPTER_FILE).read_bytes()
+    assert hashlib.sha256(data).hexdigest() == manifest["adapter_sha256"]
+    model = load_model(dtype="float32", adapter=out)
+    assert model.name.endswith("+ lora")
+    scores = model.score("Check:", " yes or no?", [" yes", " no"])
+    assert all(np.isfinite(scores))
