@@ -43,7 +43,20 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     from dialogue.model.transformers_backend import load_model
 
     out = tmp_path / "lora"
-    args = ["--rows", "6", "--steps", "2", "--batch", "4", "--rank", "4", "--alpha", "8"]
+    args = [
+        "--rows",
+        "6",
+        "--steps",
+        "2",
+        "--batch",
+        "4",
+        "--rank",
+        "4",
+        "--alpha",
+        "8",
+        "--threads",
+        "1",
+    ]
     code = main([*args, "--work-dir", str(tmp_path / "work"), "--out", str(out), "--no-dev"])
     assert code == 0
     manifest = _manifest(out)
