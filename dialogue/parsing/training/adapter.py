@@ -148,12 +148,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     model = get_peft_model(base, config)
     params = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
-    warmup = max(1, args.steps // 20)
+    total_steps = int(args.steps)
+    warmup = max(1, total_steps // 20)
 
     def lr_at(step: int) -> float:
         if step < warmup:
             return (step + 1) / warmup
-        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / (args.steps - warmup)))
+        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / (total_steps - warmup)))
 
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, lr_at)
     work = Path(args.work_dir)

@@ -172,6 +172,7 @@ def _layout(rng: np.random.Generator) -> tuple[tuple[str, str, tuple[str, ...]],
         thing = pick(rng, ("rack", "shelf", "drawer", "tier", "level", "compartment", "cupboard"))
         n = int(rng.integers(2, 5))
         out = []
+        paras: tuple[str, ...]
         for i in range(n):
             if i == 0:
                 word, paras = (
