@@ -33,15 +33,25 @@ def _log2(p: float) -> list[float]:
     return [math.log(p), math.log(1 - p)]
 
 
-@pytest.mark.parametrize(
-    ("kind", "asked"), [("features", FEATURES), ("confirm", CONFIRM), ("location", PLACES)]
-)
-def test_golden_render_item_prompt(kind: str, asked: object) -> None:
-    text = item_prefix() + item_prompt("the colour, mostly", asked, CUP)  # type: ignore[arg-type]
-    text += "".join(c.text + " yes\n" for c in checks(asked))  # type: ignore[arg-type]
-    assert text.startswith("Read what a person answered")
-    assert 'Answer: "the colour, mostly"\n' in text
-    assert_golden(f"prompts/parse_items_{kind}.txt", text)
+ASKED = {"features": FEATURES, "confirm": CONFIRM, "location": PLACES}
+
+
+def test_golden_render_item_templates() -> None:
+    """One golden file per template: the prefix, the prompt for each kind, every check."""
+    prefix = item_prefix()
+    assert prefix.startswith("Read what a person answered")
+    assert_golden("prompts/parse_item_prefix.txt", prefix)
+    prompts = "".join(
+        f"[{kind}]\n" + item_prompt("the colour, mostly", asked, CUP)
+        for kind, asked in ASKED.items()
+    )
+    assert prompts.count('Answer: "the colour, mostly"\n') == 3
+    assert_golden("prompts/parse_items.txt", prompts)
+    texts = "".join(
+        f"[{kind}]\n" + "".join(c.text + "|".join(c.replies) + "\n" for c in checks(asked))
+        for kind, asked in ASKED.items()
+    )
+    assert_golden("prompts/parse_item.txt", texts)
 
 
 def test_checks_cover_every_feature_and_location_after_the_clarity_check() -> None:
