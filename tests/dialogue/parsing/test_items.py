@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 
-import pytest
-
 from dialogue.model.fake import FakeLanguageModel, ScoreCall
 from dialogue.parsing import (
     AskConfirm,
