@@ -67,3 +67,13 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     assert model.name.endswith("+ lora")
     scores = model.score("Check:", " yes or no?", [" yes", " no"])
     assert all(np.isfinite(scores))
+
+
+def test_the_model_parsers_calibration_was_fit_for_the_committed_adapter() -> None:
+    from dialogue.parsing import load_items_calibration
+
+    calibration = load_items_calibration()
+    provenance = dict(calibration.provenance)
+    assert provenance["adapter_sha256"] == _manifest(SHIPPED)["adapter_sha256"]
+    assert "dev=True" in provenance["dev"]  # fit on the held-out dev concepts, not an eval set
+    assert calibration.features[1] > 0  # the model's reading carries weight
