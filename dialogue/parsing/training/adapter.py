@@ -107,9 +107,6 @@ def load_base(threads: int) -> tuple[Any, Any, str]:
     from dialogue.model.weights import sha256_file as weights_sha
 
     torch.set_num_threads(threads)
-    # LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
-    # denormal arithmetic on CPU is many times slower.
-    torch.set_flush_denormal(True)
     directory = ensure_converted(None)
     tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
     model = AutoModelForCausalLM.from_pretrained(
@@ -119,6 +116,22 @@ def load_base(threads: int) -> tuple[Any, Any, str]:
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
+    """One training run (see `_train`), with denormals flushed to zero while it lasts.
+
+    LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
+    denormal arithmetic on CPU is many times slower. Flushing is processor state for the whole
+    process (numpy and every other library see it), so it is switched off again afterwards.
+    """
+    import torch
+
+    torch.set_flush_denormal(True)
+    try:
+        return _train(args)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train(args: argparse.Namespace) -> dict[str, Any]:
     import torch
     from peft import (
         LoraConfig,

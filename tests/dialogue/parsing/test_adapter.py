@@ -59,6 +59,9 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     ]
     code = main([*args, "--work-dir", str(tmp_path / "work"), "--out", str(out), "--no-dev"])
     assert code == 0
+    # Training flushes denormals while it runs; the process must get IEEE arithmetic back.
+    tiny = np.array([2.0**-1060])
+    assert (tiny * 0.5)[0] > 0.0
     manifest = _manifest(out)
     assert manifest["steps"] == 2 and len(manifest["loss_curve"]) == 1
     data = (out / ADAPTER_FILE).read_bytes()
