@@ -67,6 +67,40 @@ def mean_log_likelihood(rows: Sequence[FitRow], w: Sequence[float]) -> float:
     return total / max(len(rows), 1)
 
 
+def design_rows(
+    grounding: Sequence[float], lm: Sequence[float], cands: Sequence[object]
+) -> tuple[tuple[float, float, float, float], ...]:
+    """One answer's design matrix: per candidate (log P_ground, log P_lm, [unclear], [none])."""
+    return tuple(
+        (grounding[i], lm[i], float(c is None), float(c == ())) for i, c in enumerate(cands)
+    )
+
+
+def fit_and_write(
+    rows: dict[str, list[FitRow]],
+    steps: int,
+    gate: float,
+    provenance: dict[str, str],
+    out: Path,
+) -> dict[str, tuple[float, float, float, float]]:
+    """Fit each kind's coefficients, record how (after `provenance`), write the calibration."""
+    fitted = {kind: fit_coefficients(r, steps=steps) for kind, r in rows.items()}
+    recorded = {
+        **provenance,
+        "cases_fit": json.dumps({k: len(v) for k, v in rows.items()}),
+        "mean_log_likelihood": json.dumps(
+            {k: round(mean_log_likelihood(v, fitted[k]), 4) for k, v in rows.items()}
+        ),
+        "method": "multinomial logistic regression, L2 towards (1, 0, 0, 0)",
+    }
+    calibration = Calibration(
+        fitted["features"], fitted["confirm"], fitted["location"], gate, tuple(recorded.items())
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")
+    return fitted
+
+
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.transformers_backend import load_model
     from dialogue.parsing import LMParser, candidates, ground, lm_log_probs
@@ -98,35 +132,19 @@ def main(argv: list[str] | None = None) -> int:
             if "features" in exp
             else exp.get("answer", exp.get("location"))
         )
-        design = tuple(
-            (g.log_probs[i], lm[i], float(c is None), float(c == ())) for i, c in enumerate(cands)
-        )
+        design = design_rows(g.log_probs, lm, cands)
         rows[case.asked.kind].append(FitRow(case.asked.kind, design, cands.index(target_value)))
-    fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
-    digest = hashlib.sha256(args.dev.read_bytes()).hexdigest()
     provenance = {
         "dev_file": args.dev.name,
-        "dev_sha256": digest,
+        "dev_sha256": hashlib.sha256(args.dev.read_bytes()).hexdigest(),
         "seed": str(args.seed),
         "steps": str(args.steps),
         "gate": str(args.gate),
         "model": model.name,
-        "cases_fit": json.dumps({k: len(v) for k, v in rows.items()}),
-        "mean_log_likelihood": json.dumps(
-            {k: round(mean_log_likelihood(v, fitted[k]), 4) for k, v in rows.items()}
-        ),
-        "method": "multinomial logistic regression, L2 towards (1, 0, 0, 0)",
     }
-    calibration = Calibration(
-        fitted["features"],
-        fitted["confirm"],
-        fitted["location"],
-        args.gate,
-        tuple(provenance.items()),
-    )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")
-    print(f"fit on {provenance['cases_fit']} gated dev cases; written to {args.out}")
+    fit_and_write(rows, args.steps, args.gate, provenance, args.out)
+    counts = {k: len(v) for k, v in rows.items()}
+    print(f"fit on {json.dumps(counts)} gated dev cases; written to {args.out}")
     return 0
 
 

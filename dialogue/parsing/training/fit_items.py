@@ -18,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dialogue.parsing._calibration import Calibration
-from dialogue.parsing.training.fit import FitRow, fit_coefficients, mean_log_likelihood
+from dialogue.parsing.training.fit import FitRow, design_rows, fit_and_write
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,11 +52,8 @@ def main(argv: list[str] | None = None) -> int:
             if "features" in exp
             else exp.get("answer", exp.get("location"))
         )
-        design = tuple(
-            (g.log_probs[i], lm[i], float(c is None), float(c == ())) for i, c in enumerate(cands)
-        )
+        design = design_rows(g.log_probs, lm, cands)
         rows[asked.kind].append(FitRow(asked.kind, design, cands.index(target)))
-    fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
     manifest = json.loads((adapter / "manifest.json").read_text(encoding="utf-8"))
     provenance = {
         "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True)",
@@ -66,18 +62,10 @@ def main(argv: list[str] | None = None) -> int:
         "steps": str(args.steps),
         "adapter_sha256": str(manifest["adapter_sha256"]),
         "model": model.name,
-        "cases_fit": json.dumps({k: len(v) for k, v in rows.items()}),
-        "mean_log_likelihood": json.dumps(
-            {k: round(mean_log_likelihood(v, fitted[k]), 4) for k, v in rows.items()}
-        ),
-        "method": "multinomial logistic regression, L2 towards (1, 0, 0, 0)",
     }
-    calibration = Calibration(
-        fitted["features"], fitted["confirm"], fitted["location"], 1.0, tuple(provenance.items())
-    )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")
-    print(f"fit on {provenance['cases_fit']} dev answers: {fitted}; written to {args.out}")
+    fitted = fit_and_write(rows, args.steps, 1.0, provenance, args.out)
+    counts = {k: len(v) for k, v in rows.items()}
+    print(f"fit on {json.dumps(counts)} dev answers: {fitted}; written to {args.out}")
     return 0
 
 
