@@ -17,16 +17,15 @@ Mode "lm-only" returns the model's distribution alone (for measuring the model).
 from __future__ import annotations
 
 import json
-import math
 from importlib import resources
 from typing import Literal
 
 from dialogue.model.seam import LanguageModel
-from dialogue.parsing._asked import Asked, ParseContext, ParseError
-from dialogue.parsing._calibration import Calibration, combine, load_calibration
+from dialogue.parsing._asked import Asked, ParseContext
+from dialogue.parsing._calibration import Calibration, load_calibration
 from dialogue.parsing._grounding import Grounding, ground
 from dialogue.parsing._items import item_log_probs
-from dialogue.parsing._output import ParsedAnswer, make_parsed
+from dialogue.parsing._parsers import CombinedParser
 
 ITEMS_CALIBRATION_FILE = "parse_calibration_items.json"
 # Before a fit: the two readings weigh the same.
@@ -51,7 +50,7 @@ def grounding_decides(grounding: Grounding) -> bool:
     return "gibberish" in flags and "no-evidence" in flags
 
 
-class ModelParser:
+class ModelParser(CombinedParser):
     """Grounding with the fine-tuned model's checks on every answer (or the model alone)."""
 
     def __init__(
@@ -60,23 +59,17 @@ class ModelParser:
         calibration: Calibration | None = None,
         mode: Literal["combined", "lm-only"] = "combined",
     ) -> None:
-        if mode not in ("combined", "lm-only"):
-            raise ParseError(f"mode must be 'combined' or 'lm-only', got {mode!r}")
-        self.model = model
-        self.calibration = calibration if calibration is not None else load_items_calibration()
-        self.mode = mode
-        self.name = "lm" if mode == "combined" else "lm-only"
+        super().__init__(
+            model, calibration if calibration is not None else load_items_calibration(), mode
+        )
 
-    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
-        if self.mode == "lm-only":
-            lm = item_log_probs(self.model, answer, asked, context)
-            return make_parsed(asked, [math.exp(x) for x in lm])
-        g = ground(answer, asked, context)
-        if grounding_decides(g):
-            return make_parsed(asked, g.probs)
-        lm = item_log_probs(self.model, answer, asked, context)
-        logs = combine(asked, g.log_probs, lm, self.calibration.for_kind(asked.kind))
-        return make_parsed(asked, [math.exp(x) for x in logs])
+    def model_log_probs(
+        self, answer: str, asked: Asked, context: ParseContext
+    ) -> tuple[float, ...]:
+        return item_log_probs(self.model, answer, asked, context)
+
+    def needs_model(self, grounding: Grounding) -> bool:
+        return not grounding_decides(grounding)
 
     def features(
         self, answer: str, asked: Asked, context: ParseContext

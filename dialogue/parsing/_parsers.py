@@ -31,9 +31,47 @@ class GroundedParser:
         return make_parsed(asked, g.probs)
 
 
-class LMParser:
-    """Grounding combined with the model's candidate log-likelihoods (mode 'combined'), or the
-    model's few-shot scores alone (mode 'lm-only', for comparison).
+class CombinedParser:
+    """Grounding combined with a model's reading (mode 'combined'), or the model alone (mode
+    'lm-only', for measuring the model). Subclasses say how the model reads an answer and
+    when grounding's verdict stands without it."""
+
+    def __init__(
+        self,
+        model: LanguageModel,
+        calibration: Calibration,
+        mode: Literal["combined", "lm-only"],
+    ) -> None:
+        if mode not in ("combined", "lm-only"):
+            raise ParseError(f"mode must be 'combined' or 'lm-only', got {mode!r}")
+        self.model = model
+        self.calibration = calibration
+        self.mode = mode
+        self.name = "lm" if mode == "combined" else "lm-only"
+
+    def model_log_probs(
+        self, answer: str, asked: Asked, context: ParseContext
+    ) -> tuple[float, ...]:
+        raise NotImplementedError
+
+    def needs_model(self, grounding: Grounding) -> bool:
+        raise NotImplementedError
+
+    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
+        if self.mode == "lm-only":
+            lm = self.model_log_probs(answer, asked, context)
+            return make_parsed(asked, [math.exp(x) for x in lm])
+        g = ground(answer, asked, context)
+        if not self.needs_model(g):
+            return make_parsed(asked, g.probs)
+        lm = self.model_log_probs(answer, asked, context)
+        logs = combine(asked, g.log_probs, lm, self.calibration.for_kind(asked.kind))
+        return make_parsed(asked, [math.exp(x) for x in logs])
+
+
+class LMParser(CombinedParser):
+    """Grounding combined with the model's few-shot candidate log-likelihoods, consulted only
+    when grounding found nothing or is unsure (or the model's scores alone, mode 'lm-only').
 
     Attempts to instruct the model never reach a reading other than "unclear": grounding flags
     them and the combination keeps that verdict regardless of the model.
@@ -46,32 +84,23 @@ class LMParser:
         mode: Literal["combined", "lm-only"] = "combined",
         gate: float | None = None,
     ) -> None:
-        if mode not in ("combined", "lm-only"):
-            raise ParseError(f"mode must be 'combined' or 'lm-only', got {mode!r}")
-        self.model = model
-        self.calibration = calibration if calibration is not None else load_calibration()
-        self.mode = mode
+        super().__init__(
+            model, calibration if calibration is not None else load_calibration(), mode
+        )
         self.gate = self.calibration.gate if gate is None else gate
         if not 0.0 <= self.gate <= 1.0:
             raise ParseError(f"gate must lie in [0, 1], got {self.gate}")
-        self.name = "lm" if mode == "combined" else "lm-only"
+
+    def model_log_probs(
+        self, answer: str, asked: Asked, context: ParseContext
+    ) -> tuple[float, ...]:
+        return lm_log_probs(self.model, answer, asked, context)
 
     def needs_model(self, grounding: Grounding) -> bool:
         """Whether the combination consults the model: grounding found nothing or is unsure."""
         if "injection" in grounding.flags or "empty" in grounding.flags:
             return False
         return "no-evidence" in grounding.flags or max(grounding.probs) < self.gate
-
-    def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
-        g = ground(answer, asked, context)
-        if self.mode == "lm-only":
-            lm = lm_log_probs(self.model, answer, asked, context)
-            return make_parsed(asked, [math.exp(x) for x in lm])
-        if not self.needs_model(g):
-            return make_parsed(asked, g.probs)
-        lm = lm_log_probs(self.model, answer, asked, context)
-        logs = combine(asked, g.log_probs, lm, self.calibration.for_kind(asked.kind))
-        return make_parsed(asked, [math.exp(x) for x in logs])
 
     def features(
         self, answer: str, asked: Asked, context: ParseContext
