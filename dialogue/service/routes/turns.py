@@ -12,12 +12,29 @@ from fastapi import APIRouter, Body, Response
 
 import inference as inf
 from dialogue.service import schemas, views
-from dialogue.service.deps import IdempotencyDep, ManagerDep, PrincipalDep
+from dialogue.service.deps import Caller, Idempotency, IdempotencyDep, ManagerDep, PrincipalDep
 from dialogue.sessions import turns
 from dialogue.sessions.language import Language
+from dialogue.sessions.manager import SessionManager, TurnFn
 from dialogue.sessions.session import Session
 
 router = APIRouter(prefix="/v1/sessions/{session_id}")
+
+
+async def run_turn(
+    manager: SessionManager,
+    session_id: str,
+    caller: Caller,
+    idem: Idempotency | None,
+    apply: TurnFn,
+    reads_text: bool = False,
+) -> Response:
+    """One turn through the manager as `caller`, stored under `idem`, answered as rendered."""
+    stored = idem.stored(200) if idem else None
+    rendered = await manager.run(
+        session_id, caller.owner, apply, caller.admin, stored, reads_text=reads_text
+    )
+    return views.turn_response(rendered)
 
 
 @router.post("/messages", response_model=schemas.TurnOut, tags=["chat"])
@@ -31,16 +48,7 @@ async def post_message(
     def apply(s: Session, lang: Language) -> turns.Turn:
         return turns.chat(s, body.text, lang)
 
-    return views.turn_response(
-        await manager.run(
-            session_id,
-            caller.owner,
-            apply,
-            caller.admin,
-            idem.stored(200) if idem else None,
-            reads_text=True,
-        )
-    )
+    return await run_turn(manager, session_id, caller, idem, apply, reads_text=True)
 
 
 @router.post("/observations", response_model=schemas.TurnOut, tags=["robot"])
@@ -57,11 +65,7 @@ async def post_observation(
         location = body.location if isinstance(body, schemas.CorrectionIn) else None
         return turns.observe(s, body.kind, body.object, location, lang)
 
-    return views.turn_response(
-        await manager.run(
-            session_id, caller.owner, apply, caller.admin, idem.stored(200) if idem else None
-        )
-    )
+    return await run_turn(manager, session_id, caller, idem, apply)
 
 
 @router.post("/answers", response_model=schemas.TurnOut, tags=["robot"])
@@ -82,13 +86,6 @@ async def post_answer(
             value = body.answer if body.answer is not None else body.location
         return turns.answer_structured(s, value, lang)
 
-    return views.turn_response(
-        await manager.run(
-            session_id,
-            caller.owner,
-            apply,
-            caller.admin,
-            idem.stored(200) if idem else None,
-            reads_text=body.text is not None,
-        )
+    return await run_turn(
+        manager, session_id, caller, idem, apply, reads_text=body.text is not None
     )
