@@ -2,7 +2,8 @@
 background), the middleware, the routers and the error handlers.
 
 The model loads in a background thread started by the lifespan, so `/health` answers at once
-and `/ready` answers 503 until both the model and the database are ready. Routes live in
+and structured turns are served as soon as the database is; `/ready` reports the database and
+the model apart, and free-text turns get 503 until the model is ready. Routes live in
 `routes/`, their dependencies in `deps.py`, and the mapping of errors to statuses in `errors.py`.
 """
 
@@ -20,11 +21,12 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 import inference as inf
-from dialogue.model.process import ModelProcess
+from dialogue.model.process import ModelClient, ModelProcess
 from dialogue.model.seam import LanguageModel
 from dialogue.service import schemas, views
 from dialogue.service.errors import RequestIdMiddleware, install_error_handlers
-from dialogue.service.guard import GuardMiddleware
+from dialogue.service.guard import GuardMiddleware, RateLimit
+from dialogue.service.metrics import MeteredModel, MetricsMiddleware, TurnMetrics
 from dialogue.service.routes import ROUTERS
 from dialogue.service.routes.page import STATIC
 from dialogue.service.security import ConfigurationError, KeyRing, RateLimiter, check_bind
@@ -36,18 +38,27 @@ from dialogue.service.web import (
 )
 from dialogue.sessions.language import Language
 from dialogue.sessions.manager import DOMAIN_NAME, SessionManager
+from dialogue.store.ratelimit import SharedRateLimiter
 from dialogue.store.sql import EventStore
 
 log = logging.getLogger("clarify.service")
 
 
 def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None = None) -> None:
-    """Build the Language: the model in its own process (`started` if one was started early,
-    beside the service's imports), in this process, or none (templates and grounding)."""
+    """Build the Language: the machine's shared model process (`settings.model_socket`, under
+    `--workers`), the model in its own process (`started` if one was started early, beside the
+    service's imports), in this process, or none (templates and grounding)."""
     try:
         if settings.load_model:
             model: LanguageModel
-            if started is not None or settings.model_process:
+            if settings.model_socket is not None:
+                client = ModelClient(
+                    settings.model_socket, bytes.fromhex(settings.model_authkey or "")
+                )
+                app.state.model_client = client
+                client.wait_ready()
+                model = client
+            elif started is not None or settings.model_process:
                 process = started or ModelProcess(threads=settings.model_threads)
                 app.state.model_process = process
                 process.wait_ready()
@@ -57,7 +68,7 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
 
                 model = load_model(threads=settings.model_threads)
             language = Language(
-                model,
+                MeteredModel(model, app.state.turn_metrics),
                 phrase_with_model=settings.phrase_with_model,
                 concurrency=settings.model_concurrency,
                 phrase_wait_s=settings.phrase_wait_s,
@@ -95,6 +106,17 @@ def served_domains(paths: list[Path]) -> dict[str, inf.Domain]:
     return domains
 
 
+def shares_rate_limit(config: Settings, store: EventStore) -> bool:
+    """Whether the rate limit is counted in the database, for every process on it."""
+    postgres = store.engine.dialect.name == "postgresql"
+    if config.rate_limit_scope == "database" and not postgres:
+        raise ConfigurationError(
+            "CLARIFY_RATE_LIMIT_SCOPE=database needs a PostgreSQL database, got "
+            f"{store.engine.dialect.name}"
+        )
+    return config.rate_limit_scope == "database" or (config.rate_limit_scope == "auto" and postgres)
+
+
 def create_app(
     settings: Settings | None = None,
     *,
@@ -112,12 +134,21 @@ def create_app(
             "auth is off: no API keys are configured and the server is bound to %s", config.host
         )
 
+    rate_limit = RateLimit(RateLimiter(config.rate_limit_per_second, config.rate_limit_burst))
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = EventStore(config.database_url, sqlite_synchronous=config.sqlite_synchronous)
+        store = EventStore(
+            config.database_url,
+            sqlite_synchronous=config.sqlite_synchronous,
+            pool_size=config.database_pool_size,
+            max_overflow=config.database_max_overflow,
+            pool_timeout_s=config.database_pool_timeout_s,
+        )
         app.state.settings = config
         app.state.store = store
         app.state.load_error = None
+        app.state.turn_metrics = TurnMetrics()
         app.state.manager = SessionManager(
             store,
             views.render_turn,
@@ -126,8 +157,20 @@ def create_app(
             cache_cells=config.session_cache_cells,
             turn_threads=config.turn_threads,
             text_queue=config.text_queue,
+            conflict_retries=config.conflict_retries,
+            observer=app.state.turn_metrics,
         )
+        shared = None
+        if shares_rate_limit(config, store):
+            shared = SharedRateLimiter(
+                config.database_url,
+                config.rate_limit_per_second,
+                config.rate_limit_burst,
+                rate_limit.local.acquire,
+            )
+            rate_limit.shared = shared
         app.state.model_process = None
+        app.state.model_client = None
         if language is not None:
             app.state.manager.language = language
         else:
@@ -135,8 +178,13 @@ def create_app(
                 target=model_loader, args=(app, config), daemon=True, name="model-loader"
             ).start()
         yield
+        rate_limit.shared = None
+        if shared is not None:
+            shared.close()
         if app.state.model_process is not None:
             app.state.model_process.close()
+        if app.state.model_client is not None:
+            app.state.model_client.close()
         store.close()
 
     app = FastAPI(
@@ -148,13 +196,13 @@ def create_app(
         "and ask when unsure why.",
     )
     # Middleware added later runs earlier. From the outside in: the request id (and the 500
-    # for a bug), the security headers, the head size, the Host check (auth off), CORS (so
-    # that a preflight never needs a key), then the guard.
+    # for a bug), the metrics and access log, the security headers, the head size, the Host
+    # check (auth off), CORS (so that a preflight never needs a key), then the guard.
     app.state.in_flight_keys = set()
     app.add_middleware(
         GuardMiddleware,
         keys=keys,  # type: ignore[arg-type]
-        limiter=RateLimiter(config.rate_limit_per_second, config.rate_limit_burst),
+        limiter=rate_limit,  # type: ignore[arg-type]
         auth_failures=RateLimiter(config.auth_failures_per_second, config.auth_failure_burst),
         max_body=config.max_body_bytes,
         max_in_flight=config.max_in_flight,
@@ -180,6 +228,7 @@ def create_app(
         max_count=config.max_headers,  # type: ignore[arg-type]
     )
     app.add_middleware(SecurityHeadersMiddleware)
+    app.add_middleware(MetricsMiddleware)
     app.add_middleware(RequestIdMiddleware)
     for router in ROUTERS:
         app.include_router(router)

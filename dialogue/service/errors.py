@@ -22,6 +22,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import inference as inf
 from dialogue._errors import ModelUnavailableError
+from dialogue.service import logs
 from dialogue.service.deps import Replay
 from dialogue.sessions.session import (
     ConflictError,
@@ -29,7 +30,13 @@ from dialogue.sessions.session import (
     SessionError,
     UnavailableError,
 )
-from dialogue.store.sql import RejectedValueError, SequenceConflict, StoreError
+from dialogue.store.sql import (
+    DuplicateRequest,
+    RejectedValueError,
+    SequenceConflict,
+    SessionGone,
+    StoreError,
+)
 
 log = logging.getLogger("clarify.service")
 
@@ -37,7 +44,10 @@ REQUEST_ID_HEADER = "X-Request-ID"
 
 # (type, status, code, headers): the first entry the exception is an instance of applies.
 ERROR_MAP: tuple[tuple[type[Exception], int, str, dict[str, str]], ...] = (
-    (SequenceConflict, 409, "conflict", {}),
+    # Another process kept writing to the session through all of the server's own retries:
+    # nothing of this request was applied, and sending it again is safe.
+    (SequenceConflict, 409, "sequence_conflict", {"Retry-After": "1"}),
+    (SessionGone, 404, "not_found", {}),
     (RejectedValueError, 422, "invalid_value", {}),
     (StoreError, 503, "store_unavailable", {"Retry-After": "1"}),
     (ModelUnavailableError, 503, "model_unavailable", {"Retry-After": "5"}),
@@ -105,6 +115,26 @@ async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
 _HTTP_CODES = {400: "bad_request", 404: "not_found", 413: "body_too_large"}
 
 
+async def duplicate_request(request: Request, exc: DuplicateRequest) -> Response:
+    """The same Idempotency-Key was applied by another process first: its stored response
+    again (same body), 422 (another body), or 409 when the record cannot be read now."""
+    stored = exc.stored
+    if stored is None:
+        return JSONResponse(
+            error_body("a request with this Idempotency-Key is still in flight", "conflict"),
+            status_code=409,
+            headers={"Retry-After": "1"},
+        )
+    if stored.request_hash != exc.request_hash:
+        return JSONResponse(
+            error_body(
+                "this Idempotency-Key was used with a different request body", "invalid_request"
+            ),
+            status_code=422,
+        )
+    return await replay_response(request, Replay(stored.status, stored.body))
+
+
 async def replay_response(request: Request, exc: Replay) -> Response:
     return Response(
         exc.body,
@@ -115,6 +145,7 @@ async def replay_response(request: Request, exc: Replay) -> Response:
 
 
 def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(DuplicateRequest, duplicate_request)  # type: ignore[arg-type]
     for exc_type, *_ in ERROR_MAP:
         app.add_exception_handler(exc_type, mapped_error)
     app.add_exception_handler(Replay, replay_response)  # type: ignore[arg-type]
@@ -135,6 +166,7 @@ class RequestIdMiddleware:
             return
         request_id = uuid.uuid4().hex
         scope.setdefault("state", {})["request_id"] = request_id
+        token = logs.request_id.set(request_id)  # every log line of this request names it
         started = False
 
         async def send_with_id(message: Message) -> None:
@@ -155,6 +187,8 @@ class RequestIdMiddleware:
                 raise
             body = error_body("internal server error", "internal", request_id)
             await send_json(send_with_id, 500, body)
+        finally:
+            logs.request_id.reset(token)
 
 
 async def send_json(

@@ -4,7 +4,9 @@ body fits, and a fair share of the server for each caller.
 A pure ASGI middleware, in this order:
 1. one credential, read one way: a repeated `X-API-Key` or `Authorization` header is a 400;
 2. the key (401; after a burst of failures from one address, 429 without looking at the key);
-3. the caller's rate limit (429);
+3. the caller's rate limit (429): this process's buckets, or the deployment's, shared through
+   PostgreSQL (`RateLimit.shared`, set at start-up), so N processes allow the configured rate
+   and not N times it;
 4. the body, read whole before the request takes any shared capacity: over the limit is 413
    (`Content-Length` or counted while streaming, chunked alike), slower than `body_timeout_s`
    is 408, so a stalled upload holds a connection but never a slot;
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from typing import Protocol
 
 import anyio
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -25,13 +28,36 @@ from dialogue.service.errors import error_body, send_json
 from dialogue.service.security import KeyRing, RateLimiter
 
 
+class BlockingLimiter(Protocol):
+    def acquire(self, client: str) -> float: ...
+
+
+class RateLimit:
+    """The per-caller rate limit: `local` (this process's buckets) until `shared` is set to
+    a limiter that blocks for a round trip to the database, which then runs off the loop."""
+
+    def __init__(self, local: RateLimiter, *, threads: int = 4) -> None:
+        self.local = local
+        self.shared: BlockingLimiter | None = None
+        self._thread_count = threads
+        self._threads: anyio.CapacityLimiter | None = None
+
+    async def acquire(self, client: str) -> float:
+        shared = self.shared
+        if shared is None:
+            return self.local.acquire(client)
+        if self._threads is None:  # made on the event loop, at the first request
+            self._threads = anyio.CapacityLimiter(self._thread_count)
+        return await anyio.to_thread.run_sync(shared.acquire, client, limiter=self._threads)
+
+
 class GuardMiddleware:
     def __init__(
         self,
         app: ASGIApp,
         *,
         keys: KeyRing,
-        limiter: RateLimiter,
+        limiter: RateLimit,
         auth_failures: RateLimiter,
         max_body: int,
         max_in_flight: int,
@@ -61,7 +87,7 @@ class GuardMiddleware:
                 return
         else:
             client = f"ip:{address}"
-        wait = self.limiter.acquire(client)
+        wait = await self.limiter.acquire(client)
         if wait > 0:
             await _too_many(send, wait)
             return

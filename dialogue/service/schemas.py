@@ -213,8 +213,9 @@ class HealthOut(BaseModel):
 
 
 class ReadyOut(BaseModel):
-    model: bool
-    database: bool
+    database: bool = Field(description="the database answers: structured turns are served")
+    model: bool = Field(description="the model has loaded (or none is configured): free text")
+    model_state: Literal["loading", "ready", "failed", "off"]
 
 
 class ErrorOut(BaseModel):

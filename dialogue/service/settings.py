@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -15,6 +16,24 @@ class Settings(BaseSettings):
     database_url: str = "sqlite:///clarify.db"
     # NORMAL survives a crash or kill -9 of the server; FULL also survives power loss.
     sqlite_synchronous: str = "NORMAL"
+    # Connections one server process may hold to a database server (not SQLite): at most
+    # pool_size + max_overflow; every process of the deployment counts against the server's
+    # max_connections (PostgreSQL: 100 by default). A request that waits longer than
+    # pool_timeout_s for a connection gets 503.
+    database_pool_size: int = Field(default=5, ge=1, le=1000)
+    database_max_overflow: int = Field(default=5, ge=0, le=1000)
+    database_pool_timeout_s: float = Field(default=10.0, gt=0, le=600)
+    # A write that lost the race for a session to another process is computed again on the
+    # fresh state this many times before the client gets 409 sequence_conflict.
+    conflict_retries: int = Field(default=5, ge=0, le=100)
+    # Server processes on this port (`clarify serve --workers N`); they share one model.
+    workers: int = Field(default=1, ge=1, le=64)
+    # Set by `clarify serve` for its workers: the model process's socket and key (not for
+    # operators to set).
+    model_socket: str | None = None
+    model_authkey: str | None = None
+    # "json" (one object per line, with the request id) or "text".
+    log_format: Literal["json", "text"] = "json"
     host: str = "127.0.0.1"
     port: int = 8000
     # Domain files (or folders of them) a request may name, by file name without ".json";
@@ -43,6 +62,10 @@ class Settings(BaseSettings):
     admin_keys: str = ""
     rate_limit_per_second: float = Field(default=200.0, gt=0)
     rate_limit_burst: int = Field(default=400, ge=1)
+    # Where the rate limit is counted: "database" shares it between every process on the
+    # database (PostgreSQL only), "process" counts per process, "auto" is "database" on
+    # PostgreSQL and "process" on SQLite.
+    rate_limit_scope: Literal["auto", "database", "process"] = "auto"
     # Past this many /v1 requests at once the server answers 503 + Retry-After at once rather
     # than queue: at ~1.5 ms of CPU per structured turn, 64 queued is ~100 ms of waiting.
     max_in_flight: int = Field(default=64, ge=1)

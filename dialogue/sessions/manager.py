@@ -1,16 +1,29 @@
 """Sessions for the service: a cache of replayed sessions, one lock per session, the store.
 
-Messages to one session are applied one at a time and in order (an asyncio lock per session).
-Per-session state exists only for sessions that exist: a request for an unknown id is answered
-404 before any lock or cache entry is made, and a lock lives only while requests hold it.
-A request's model work, rendering and database write run together in one worker thread (one
-hop off the event loop per request, not one per step), so the loop stays free while the model
-works; the model itself is guarded by a bounded semaphore inside `Language`.
+Any process may serve any request for any session: several server processes can share one
+database. Before a cached session is used it is checked against the database's last event
+number (one indexed query, `EventStore.head`); a stale copy catches up by applying only the
+events it lacks, and a deleted session is forgotten and answered 404. Measured against keeping
+no cache: the check costs about as much as one tiny query, a replay of a session's log costs
+milliseconds that grow with the log (`python -m evals.bench_store`).
+
+Messages to one session are applied one at a time and in order within this process (an
+asyncio lock per session, alive only while requests hold it); across processes the database
+serialises the writes (`EventStore.append` is a compare-and-set on the event number). A write
+that loses that race is computed again on the fresh state, up to `conflict_retries` times,
+before a `SequenceConflict` reaches the client. A request's check, model work, rendering and
+database write run together in one worker thread (one hop off the event loop per request), so
+the loop stays free while the model works; the model itself is guarded by a bounded semaphore
+inside `Language`.
+
+Structured turns need no model: until the model has loaded they are served with template
+wording; free-text turns get `NotReadyError` (503) until it has.
 """
 
 from __future__ import annotations
 
 import asyncio
+import random
 import re
 import threading
 import time
@@ -18,7 +31,7 @@ import uuid
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Callable, Mapping
 from contextlib import asynccontextmanager
-from typing import Any
+from typing import Any, Protocol
 
 import anyio
 
@@ -34,7 +47,13 @@ from dialogue.sessions.session import (
     creation_event,
 )
 from dialogue.sessions.turns import Turn, begin
-from dialogue.store.sql import EventStore, SequenceConflict
+from dialogue.store.sql import (
+    DuplicateRequest,
+    EventStore,
+    SequenceConflict,
+    SessionGone,
+    SessionHead,
+)
 
 TurnFn = Callable[[Session, Language], Turn]
 Render = Callable[[Turn], str]
@@ -60,6 +79,39 @@ class BusyError(UnavailableError):
         super().__init__("the language model is busy; try again shortly")
 
 
+class TurnObserver(Protocol):
+    """What the manager reports as it goes (the service counts it for /metrics). The turn
+    hooks run in the turn's worker thread, so an observer can tie per-thread model calls to
+    the turn that made them."""
+
+    def turn_started(self, reads_text: bool) -> None: ...
+
+    def turn_done(self, reads_text: bool) -> None: ...
+
+    def conflict_retry(self) -> None: ...
+
+    def conflict_escaped(self) -> None: ...
+
+    def text_queue(self, depth: int) -> None: ...
+
+
+class NoObserver:
+    def turn_started(self, reads_text: bool) -> None:
+        pass
+
+    def turn_done(self, reads_text: bool) -> None:
+        pass
+
+    def conflict_retry(self) -> None:
+        pass
+
+    def conflict_escaped(self) -> None:
+        pass
+
+    def text_queue(self, depth: int) -> None:
+        pass
+
+
 class SessionManager:
     def __init__(
         self,
@@ -71,6 +123,8 @@ class SessionManager:
         cache_cells: int = 32_000_000,
         turn_threads: int = 4,
         text_queue: int = 8,
+        conflict_retries: int = 5,
+        observer: TurnObserver | None = None,
     ) -> None:
         """`render` turns a turn into the response body, which is also what an Idempotency-Key
         stores, so both are the same bytes.
@@ -82,19 +136,29 @@ class SessionManager:
         once rather than wait many model-seconds in line.
 
         `domains` are the domains a request may name (the shipped ones and those the operator
-        listed, loaded once at start-up); `None` means the shipped ones."""
+        listed, loaded once at start-up); `None` means the shipped ones.
+
+        `conflict_retries`: how many times a write that lost the race for a session to another
+        process is computed again on the fresh state before the conflict reaches the client."""
         if turn_threads < 1 or text_queue < 1:
             raise ValueError(
                 f"turn_threads and text_queue must be >= 1, got {turn_threads}, {text_queue}"
             )
+        if not 0 <= conflict_retries <= 100:
+            raise ValueError(f"conflict_retries must be 0 to 100, got {conflict_retries}")
+        self._conflict_retries = conflict_retries
+        self.observer: TurnObserver = observer or NoObserver()
         self.store = store
         self.render = render
         self._turn_threads = anyio.CapacityLimiter(turn_threads)
         self._text_threads = anyio.CapacityLimiter(text_queue)
+        self._text_depth = 0  # free-text requests here, waiting for or in the model
         self.domains: dict[str, inf.Domain] = dict(domains if domains is not None else {})
         if domains is None:
             self.domains = {n: inf.load_domain(n) for n in inf.shipped_domain_names()}
         self.language: Language | None = None
+        # Before the model has loaded, structured turns word their questions by template.
+        self._templates = Language(None)
         self._cache: OrderedDict[str, tuple[Session, str | None]] = OrderedDict()
         self._cache_size = cache_size
         # The cache is bounded by the sessions' belief sizes too (about 32 bytes a cell,
@@ -105,10 +169,14 @@ class SessionManager:
         self._locks: dict[str, tuple[asyncio.Lock, list[int]]] = {}
         self._cache_lock = threading.Lock()
 
-    def require_language(self) -> Language:
-        if self.language is None:
+    def language_for(self, reads_text: bool) -> Language:
+        """The model's Language once loaded; before that templates for structured turns, and
+        NotReadyError for free text, which needs the model to be read."""
+        if self.language is not None:
+            return self.language
+        if reads_text:
             raise NotReadyError()
-        return self.language
+        return self._templates
 
     @asynccontextmanager
     async def _locked(self, session_id: str) -> AsyncIterator[None]:
@@ -168,33 +236,61 @@ class SessionManager:
         return body
 
     async def get(self, session_id: str, owner: str | None, admin: bool = False) -> Session:
-        if not SESSION_ID.fullmatch(session_id):
-            raise NotFoundError(f"no session {_short(session_id)}")
-        cached = self._cached(session_id)
-        if cached is not None:
-            session, session_owner = cached
-        else:
-            row = await anyio.to_thread.run_sync(self.store.session, session_id)
-            if row is None:
-                raise NotFoundError(f"no session {_short(session_id)}")
-            events = await anyio.to_thread.run_sync(self.store.events, session_id)
-            session = await anyio.to_thread.run_sync(Session.replay, session_id, events)
-            session_owner = row.owner
-            self._remember(session, session_owner)
-        if not admin and session_owner != owner:
-            raise NotFoundError(f"no session {_short(session_id)}")
+        """The session as the database has it now (the cached copy, checked and caught up)."""
+        _check_id(session_id)
+        session, _ = await anyio.to_thread.run_sync(self._fresh, session_id, owner, admin)
         return session
 
     async def events(self, session_id: str, owner: str | None, admin: bool = False) -> list[Event]:
-        await self.get(session_id, owner, admin)
-        return await anyio.to_thread.run_sync(self.store.events, session_id)
+        _check_id(session_id)
+
+        def read() -> list[Event]:
+            self._head(session_id, owner, admin)
+            return self.store.events(session_id)
+
+        return await anyio.to_thread.run_sync(read)
 
     async def delete(self, session_id: str, owner: str | None, admin: bool = False) -> None:
-        await self.get(session_id, owner, admin)  # 404 before any lock is made
-        async with self._locked(session_id):
-            await self.get(session_id, owner, admin)
-            await anyio.to_thread.run_sync(self.store.delete, session_id)
+        _check_id(session_id)
+
+        def work() -> None:
+            self._head(session_id, owner, admin)
+            deleted = self.store.delete(session_id)
             self._forget(session_id)
+            if not deleted:  # another process deleted it meanwhile
+                raise NotFoundError(f"no session {_short(session_id)}")
+
+        async with self._locked(session_id):
+            await anyio.to_thread.run_sync(work)
+
+    def _head(self, session_id: str, owner: str | None, admin: bool) -> SessionHead:
+        """The live session's head, checked against the caller (NotFoundError otherwise)."""
+        head = self.store.head(session_id)
+        if head is None:
+            self._forget(session_id)
+            raise NotFoundError(f"no session {_short(session_id)}")
+        if not admin and head.owner != owner:
+            raise NotFoundError(f"no session {_short(session_id)}")
+        return head
+
+    def _fresh(self, session_id: str, owner: str | None, admin: bool) -> tuple[Session, str | None]:
+        """The session at the database's last event, and its owner (runs in a worker thread).
+        The cached copy is used if it is current, caught up if it is behind, replayed whole
+        from the log if there is none."""
+        head = self._head(session_id, owner, admin)
+        cached = self._cached(session_id)
+        session = cached[0] if cached is not None else None
+        if session is not None and session.seq == head.last_seq:
+            return session, head.owner
+        if session is not None and session.seq < head.last_seq:
+            newer = self.store.events(session_id, after=session.seq)
+            session = session.copy()
+            for event in newer:
+                session.apply(event)
+        else:
+            session = Session.replay(session_id, self.store.events(session_id))
+        self._remember(session, head.owner)
+        return session, head.owner
 
     # ------------------------------------------------------------------ turns
 
@@ -208,37 +304,62 @@ class SessionManager:
         *,
         reads_text: bool = False,
     ) -> str:
-        """Apply one request to a session: compute, render, store in one transaction, then swap
-        the new state in; returns the rendered turn. `reads_text`: the request carries free
-        text for the model to read (its own, bounded, threads)."""
-        language = self.require_language()
+        """Apply one request to a session: compute on the current state, render, store in one
+        transaction, then swap the new state in; returns the rendered turn. A write that lost
+        the race to another process is computed again on the fresh state (bounded); one whose
+        idempotency key the other process stored meanwhile raises DuplicateRequest with that
+        response. `reads_text`: the request carries free text for the model to read (its own,
+        bounded, threads)."""
+        _check_id(session_id)
+        language = self.language_for(reads_text)
         threads = self._text_threads if reads_text else self._turn_threads
         if reads_text and threads.available_tokens == 0:
             raise BusyError()
-        await self.get(session_id, owner, admin)  # 404 before any lock is made
-        async with self._locked(session_id):
-            session = await self.get(session_id, owner, admin)
 
-            def work() -> tuple[Turn, str]:
+        def work() -> str:
+            for attempt in range(self._conflict_retries + 1):
+                session, session_owner = self._fresh(session_id, owner, admin)
+                self.observer.turn_started(reads_text)
                 turn = fn(session, language)
                 body = self.render(turn)
                 stored = _stored(idem, body)
-                if turn.events:
-                    self.store.append(session_id, turn.events, session.seq, stored)
-                elif stored is not None:
-                    self.store.remember_response(*stored)
-                return turn, body
+                try:
+                    if turn.events:
+                        self.store.append(session_id, turn.events, session.seq, stored)
+                    elif stored is not None:
+                        self.store.remember_response(*stored)
+                except SessionGone:
+                    self._forget(session_id)
+                    raise NotFoundError(f"no session {_short(session_id)}") from None
+                except SequenceConflict:
+                    # Another process wrote to this session after our check.
+                    if idem is not None:
+                        prior = self.store.stored_response(idem[0])
+                        if prior is not None:  # ... under this request's idempotency key
+                            raise DuplicateRequest(idem[0], idem[1], prior) from None
+                    if attempt == self._conflict_retries:
+                        self.observer.conflict_escaped()
+                        raise
+                    self.observer.conflict_retry()
+                    # a little jitter, so that two processes do not collide again in step
+                    time.sleep(random.uniform(0.0, 0.002 * (attempt + 1)))
+                    continue
+                self._remember(turn.session, session_owner)
+                self.observer.turn_done(reads_text)
+                return body
+            raise AssertionError("unreachable: the last attempt returns or raises")
 
-            try:
-                turn, body = await anyio.to_thread.run_sync(work, limiter=threads)
-            except SequenceConflict:
-                # Another process wrote to this session: forget our copy so the next request
-                # replays the log, and let the client retry.
-                self._forget(session_id)
-                raise
-            owner_of = self._cached(session_id)
-            self._remember(turn.session, owner_of[1] if owner_of else owner)
-            return body
+        if not reads_text:
+            async with self._locked(session_id):
+                return await anyio.to_thread.run_sync(work, limiter=threads)
+        self._text_depth += 1
+        self.observer.text_queue(self._text_depth)
+        try:
+            async with self._locked(session_id):
+                return await anyio.to_thread.run_sync(work, limiter=threads)
+        finally:
+            self._text_depth -= 1
+            self.observer.text_queue(self._text_depth)
 
     # ------------------------------------------------------------------ cache
 
@@ -265,6 +386,11 @@ class SessionManager:
         with self._cache_lock:
             self._cache.pop(session_id, None)
             self._cells.pop(session_id, None)
+
+
+def _check_id(session_id: str) -> None:
+    if not SESSION_ID.fullmatch(session_id):
+        raise NotFoundError(f"no session {_short(session_id)}")
 
 
 def _stored(idem: Idem, body: str) -> tuple[str, str, int, str] | None:

@@ -1,5 +1,23 @@
 """The SQL event store (SQLite or PostgreSQL): append-only session logs and idempotency records."""
 
-from dialogue.store.sql import EventStore, SequenceConflict, SessionRow, StoredResponse, StoreError
+from dialogue.store.sql import (
+    DuplicateRequest,
+    EventStore,
+    SequenceConflict,
+    SessionGone,
+    SessionHead,
+    SessionRow,
+    StoredResponse,
+    StoreError,
+)
 
-__all__ = ["EventStore", "SequenceConflict", "SessionRow", "StoreError", "StoredResponse"]
+__all__ = [
+    "DuplicateRequest",
+    "EventStore",
+    "SequenceConflict",
+    "SessionGone",
+    "SessionHead",
+    "SessionRow",
+    "StoreError",
+    "StoredResponse",
+]

@@ -4,6 +4,13 @@ Each request's events are written in one transaction, committed before the respo
 SQLite runs in WAL mode with synchronous=NORMAL by default, so an acknowledged event survives
 `kill -9` of the server (FULL, a setting, also survives power loss). SQLite has one writer at a
 time: this process's writers take turns on a lock rather than in SQLite's busy-wait sleeps.
+
+Many server processes may share one database. Writes to one session are serialised by the
+database: an append locks the session's row (PostgreSQL `SELECT ... FOR UPDATE`; SQLite takes its
+one write lock with `BEGIN IMMEDIATE`), refuses a deleted session, and commits only if the log is
+still at the event number the caller's state was computed from (a compare-and-set on the
+sequence, backed by the unique `(session_id, seq)` index). `head` reads that number in one
+indexed query, so a process can check its cached copy of a session before using it.
 """
 
 from __future__ import annotations
@@ -81,6 +88,20 @@ idempotency = Table(
 # The hot statements, built once (SQLAlchemy still caches their compiled form per dialect).
 _LAST_SEQ = select(func.max(events.c.seq)).where(events.c.session_id == bindparam("session_id"))
 _INSERT_EVENT = insert(events)
+# A live session's owner and last event number, in one query: the primary key finds the row and
+# the unique (session_id, seq) index gives the maximum without reading the log.
+_HEAD = select(
+    sessions.c.owner,
+    select(func.max(events.c.seq))
+    .where(events.c.session_id == sessions.c.id)
+    .scalar_subquery()
+    .label("last_seq"),
+).where(sessions.c.id == bindparam("session_id"), sessions.c.deleted_at.is_(None))
+# The row every writer of one session locks first (a no-op clause on SQLite, which has one
+# writer at a time anyway), so appends and the delete of a session take turns.
+_LOCK_SESSION = (
+    select(sessions.c.deleted_at).where(sessions.c.id == bindparam("session_id")).with_for_update()
+)
 
 
 log = logging.getLogger("clarify.store")
@@ -93,6 +114,22 @@ class StoreError(DialogueError):
 
 class SequenceConflict(StoreError):
     """Another writer appended to the session first (the caller's state is stale)."""
+
+
+class SessionGone(StoreError):
+    """The session was deleted (or never existed) by the time the write took its lock."""
+
+
+class DuplicateRequest(StoreError):
+    """Another request with the same idempotency key committed first; `stored` is what it
+    stored (None if it is not readable now), so the caller can answer with that response.
+    `request_hash` is this request's, to tell a true repeat from a key reused."""
+
+    def __init__(self, key: str, request_hash: str, stored: StoredResponse | None) -> None:
+        super().__init__("a request with this Idempotency-Key was applied meanwhile")
+        self.key = key
+        self.request_hash = request_hash
+        self.stored = stored
 
 
 class RejectedValueError(StoreError):
@@ -123,14 +160,38 @@ class StoredResponse:
     body: str
 
 
+@dataclass(frozen=True, slots=True)
+class SessionHead:
+    """What a cached copy of a session is checked against: its owner and last event number."""
+
+    owner: str | None
+    last_seq: int
+
+
 class EventStore:
-    def __init__(self, url: str, *, sqlite_synchronous: str = "NORMAL") -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        sqlite_synchronous: str = "NORMAL",
+        pool_size: int = 5,
+        max_overflow: int = 5,
+        pool_timeout_s: float = 10.0,
+    ) -> None:
+        """`pool_size` + `max_overflow` bound this process's connections to a database server
+        (not SQLite); a request that finds them all busy for `pool_timeout_s` fails with 503."""
         self.url = url
         mode = sqlite_synchronous.upper()
         if mode not in ("NORMAL", "FULL", "EXTRA"):
             raise StoreError(f"sqlite synchronous must be NORMAL, FULL or EXTRA, got {mode!r}")
+        if pool_size < 1 or max_overflow < 0 or not pool_timeout_s > 0:
+            raise StoreError(
+                "the pool needs pool_size >= 1, max_overflow >= 0 and a positive timeout, got "
+                f"{pool_size}, {max_overflow}, {pool_timeout_s}"
+            )
+        options = _pool_options(url, pool_size, max_overflow, pool_timeout_s)
         try:
-            self.engine: Engine = create_engine(url, future=True, **_pool_options(url))
+            self.engine: Engine = create_engine(url, future=True, **options)
         except (SQLAlchemyError, ValueError, TypeError) as exc:
             # start-up, for the operator: the URL (its password hidden) and the reason
             raise StoreError(f"cannot open database {_safe_url(url)}: {exc}") from exc
@@ -165,6 +226,10 @@ class EventStore:
             if self._writer is None or self._writer.closed or self._writer.invalidated:
                 self._writer = self.engine.connect()
             with self._writer.begin():
+                # Other processes may write to the same file: take SQLite's write lock now, so
+                # that what this transaction reads (the last event, the deletion) is what it
+                # writes after; without it the read would run before the lock.
+                self._writer.exec_driver_sql("BEGIN IMMEDIATE")
                 yield self._writer
 
     def ping(self) -> bool:
@@ -195,6 +260,9 @@ class EventStore:
                 )
                 self._insert_events(conn, session_id, new_events, now)
                 self._remember(conn, idem, now)
+        except IntegrityError as exc:
+            self._raise_duplicate(idem, exc)
+            raise _failed("creating the session", exc) from exc
         except SQLAlchemyError as exc:
             raise _failed("creating the session", exc) from exc
 
@@ -205,10 +273,15 @@ class EventStore:
         after_seq: int,
         idem: tuple[str, str, int, str] | None = None,
     ) -> None:
-        """Append events that follow `after_seq`; fails whole if anyone else wrote first."""
+        """Append events that follow `after_seq`; fails whole if anyone else wrote first
+        (`SequenceConflict`), if the session is deleted (`SessionGone`), or if another request
+        with the same idempotency key was stored first (`DuplicateRequest`)."""
         now = time.time()
         try:
             with self._writing() as conn:
+                row = conn.execute(_LOCK_SESSION, {"session_id": session_id}).first()
+                if row is None or row.deleted_at is not None:
+                    raise SessionGone(f"session {session_id} is deleted")
                 last = conn.execute(_LAST_SEQ, {"session_id": session_id}).scalar_one()
                 if last != after_seq:
                     raise SequenceConflict(
@@ -217,9 +290,19 @@ class EventStore:
                 self._insert_events(conn, session_id, new_events, now)
                 self._remember(conn, idem, now)
         except IntegrityError as exc:
+            self._raise_duplicate(idem, exc)
             raise SequenceConflict("the session changed meanwhile; send the request again") from exc
         except SQLAlchemyError as exc:
             raise _failed("appending events", exc) from exc
+
+    def _raise_duplicate(self, idem: tuple[str, str, int, str] | None, exc: IntegrityError) -> None:
+        """If the write failed because its idempotency key was stored meanwhile (by another
+        process), raise DuplicateRequest with what was stored; else return."""
+        if idem is None:
+            return
+        stored = self.stored_response(idem[0])
+        if stored is not None:
+            raise DuplicateRequest(idem[0], idem[1], stored) from exc
 
     def delete(self, session_id: str) -> bool:
         try:
@@ -273,6 +356,14 @@ class EventStore:
         except SQLAlchemyError as exc:
             raise _failed(what, exc) from exc
 
+    def head(self, session_id: str) -> SessionHead | None:
+        """The owner and last event number of a live session; None if deleted or unknown."""
+        with self._reading("reading the session") as conn:
+            row = conn.execute(_HEAD, {"session_id": session_id}).first()
+        if row is None:
+            return None
+        return SessionHead(row.owner, int(row.last_seq or 0))
+
     def session(self, session_id: str) -> SessionRow | None:
         with self._reading("reading the session") as conn:
             row = conn.execute(
@@ -309,10 +400,13 @@ class EventStore:
             rows = conn.execute(query).all()
         return [SessionRow(r.id, r.owner, r.domain, r.created_at, int(r.n)) for r in rows]
 
-    def events(self, session_id: str) -> list[Event]:
+    def events(self, session_id: str, after: int = 0) -> list[Event]:
+        """The session's events in order, those after event number `after` only."""
         with self._reading("reading events") as conn:
             rows = conn.execute(
-                select(events).where(events.c.session_id == session_id).order_by(events.c.seq)
+                select(events)
+                .where(events.c.session_id == session_id, events.c.seq > after)
+                .order_by(events.c.seq)
             ).all()
         return [
             Event(r.seq, r.type, json.loads(r.payload), json.loads(r.belief), r.created_at)
@@ -340,15 +434,23 @@ def _safe_url(url: str) -> str:
         return "(unparsable URL)"
 
 
-def _pool_options(url: str) -> dict[str, Any]:
-    """A server's connections can go stale (pre-ping); a local SQLite file's cannot, and it gets
-    enough pooled connections for the worker threads that none is opened per request."""
+def _pool_options(
+    url: str, pool_size: int, max_overflow: int, pool_timeout_s: float
+) -> dict[str, Any]:
+    """A server's connections can go stale (pre-ping) and count against its connection limit
+    (the pool is bounded by the settings); a local SQLite file's cannot, and it gets enough
+    pooled connections for the worker threads that none is opened per request."""
     try:
         parsed = make_url(url)
     except (SQLAlchemyError, ValueError):
         return {}  # create_engine names the problem
     if parsed.get_backend_name() != "sqlite":
-        return {"pool_pre_ping": True}
+        return {
+            "pool_pre_ping": True,
+            "pool_size": pool_size,
+            "max_overflow": max_overflow,
+            "pool_timeout": pool_timeout_s,
+        }
     if parsed.database in (None, "", ":memory:"):
         return {}
     return {"pool_size": 16, "max_overflow": 48}

@@ -88,8 +88,15 @@ def test_a_bad_operator_domain_stops_the_start_up(tmp_path):
 # ---------------------------------------------------------------- 2. per-session state
 
 
-def test_junk_ids_leave_no_locks_and_no_cache_entries(client):
-    manager = client.app.state.manager
+def test_junk_ids_leave_no_locks_and_no_cache_entries(tmp_path):
+    # 600 requests in well under the 2 s the default burst and rate allow
+    app = create_app(_settings(tmp_path, rate_limit_burst=10_000), language=Language(None))
+    with TestClient(app, base_url=LOCAL) as client:
+        _junk_ids_leave_nothing(client)
+
+
+def _junk_ids_leave_nothing(client: TestClient) -> None:
+    manager = client.app.state.manager  # type: ignore[attr-defined]
     for i in range(200):
         junk = f"{i:x}" * 500
         body = {"kind": "acceptance", "object": "x"}

@@ -224,15 +224,39 @@ def test_delete(client):
     assert client.delete(f"/v1/sessions/{sid}").status_code == 404
 
 
-def test_not_ready_until_the_model_loads(db_url):
+def test_structured_turns_are_served_while_the_model_loads(db_url):
+    """The database is ready, the model is not: /ready says which, structured turns go on
+    (their questions worded by template), free text is 503 with Retry-After."""
     app = create_app(Settings(database_url=db_url), model_loader=lambda app, s: None)
     with TestClient(app, base_url="http://127.0.0.1") as c:
         assert c.get("/health").json() == {"status": "ok"}
         r = c.get("/ready")
-        assert r.status_code == 503 and r.json() == {"model": False, "database": True}
-        sid = c.post("/v1/sessions", json={"domain": "dishwasher"}).json()["session"]["id"]
+        expected = {"model": False, "database": True, "model_state": "loading"}
+        assert r.status_code == 503 and r.json() == expected and r.headers["Retry-After"]
+        assert c.get("/ready/database").status_code == 200
+        assert c.get("/ready/model").status_code == 503
+        created = c.post("/v1/sessions", json={"domain": "dishwasher", "policy": {"name": "always"}})
+        session = created.json()["session"]
+        sid, obj = session["id"], session["proposal"]["object"]
         r = c.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"})
         assert r.status_code == 503 and r.headers["Retry-After"]
+        assert r.json()["code"] == "unavailable"
+        r = c.post(f"/v1/sessions/{sid}/observations", json={"kind": "acceptance", "object": obj})
+        assert r.status_code == 200, r.text
+        asked = [e for e in c.get(f"/v1/sessions/{sid}/events").json() if e["type"] == "asked"]
+        assert [e["payload"]["path"] for e in asked] == ["template"]
+
+
+def test_ready_reports_a_model_that_failed_to_load(db_url):
+    def fail(app, settings):  # type: ignore[no-untyped-def]
+        app.state.load_error = "no weights"
+
+    app = create_app(Settings(database_url=db_url), model_loader=fail)
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        r = c.get("/ready")
+        assert r.status_code == 503 and r.json()["model_state"] == "failed"
+        assert c.get("/ready/database").status_code == 200
+        assert c.get("/ready/nothing").status_code == 422
 
 
 def test_openapi_documents_the_api(client):
