@@ -82,7 +82,11 @@ def _serve(args: argparse.Namespace) -> int:
         overrides["load_model"] = False
     if args.trusted_proxy:
         overrides["trusted_proxies"] = args.trusted_proxy
+    if args.workers is not None:
+        overrides["workers"] = args.workers
     settings = Settings(**overrides)
+    if settings.workers > 1:
+        return _serve_workers(settings, overrides, args.log_level)
     started = None
     if settings.load_model and settings.model_process:
         # Started before the service's own imports, so that the model loads beside them.
@@ -106,6 +110,58 @@ def _serve(args: argparse.Namespace) -> int:
         if started is not None:
             started.close()
     return 0
+
+
+def _serve_workers(settings: Any, overrides: dict[str, Any], log_level: str) -> int:
+    """N worker processes on one port (uvicorn's supervisor), one model process for all of
+    them behind a Unix socket in a private directory, and /metrics summed over the workers.
+    The workers read their settings from the environment: the flags go there first."""
+    import os
+    import secrets
+    import shutil
+    import tempfile
+
+    from dialogue.service.app import create_app
+
+    create_app(settings)  # the checks a bad configuration fails, once, before any worker
+    private = Path(tempfile.mkdtemp(prefix="clarify-serve-"))  # mode 0700
+    env = {f"CLARIFY_{k.upper()}": _env_value(v) for k, v in overrides.items()}
+    metrics_dir = private / "metrics"
+    metrics_dir.mkdir()
+    env["PROMETHEUS_MULTIPROC_DIR"] = str(metrics_dir)
+    model = None
+    if settings.load_model and settings.model_process:
+        from dialogue.model.process import ModelProcess
+
+        key = secrets.token_bytes(32)
+        socket_path = str(private / "model.sock")
+        model = ModelProcess(threads=settings.model_threads, listen=socket_path, authkey=key)
+        model.supervise()
+        env["CLARIFY_MODEL_SOCKET"] = socket_path
+        env["CLARIFY_MODEL_AUTHKEY"] = key.hex()
+    os.environ.update(env)
+    try:
+        from dialogue.service.server import run_workers
+
+        print(
+            f"Clarify on http://{settings.host}:{settings.port}/ with {settings.workers} "
+            f"workers (database {settings.database_url})",
+            flush=True,
+        )
+        run_workers(settings, log_level)
+    finally:
+        if model is not None:
+            model.close()
+        shutil.rmtree(private, ignore_errors=True)
+    return 0
+
+
+def _env_value(value: Any) -> str:
+    if isinstance(value, list):
+        return json.dumps([str(v) for v in value])
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
 
 
 def _chat(args: argparse.Namespace) -> int:
@@ -269,6 +325,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         help="an address whose X-Forwarded-For is believed (repeatable; default: none)",
+    )
+    serve.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="server processes on this port, sharing one model process (default 1)",
     )
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=_serve)

@@ -5,7 +5,13 @@
 - the request line and headers must arrive within `header_timeout_s` (uvicorn times out only
   idle keep-alive connections): a client that trickles headers is cut off;
 - at most `max_connections` connections at once;
-- X-Forwarded-For and -Proto are believed only from `trusted_proxies`.
+- X-Forwarded-For and -Proto are believed only from `trusted_proxies`;
+- logs are JSON lines with the request id (logs.py), and `clarify.access` replaces uvicorn's
+  access log.
+
+`run_workers` serves with N worker processes on one port (uvicorn's own supervisor, which
+restarts a worker that dies); each worker builds its app with `worker_app` from the settings
+in its environment, which `clarify serve` sets from its flags.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import h11
 import uvicorn
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
+from dialogue.service.logs import log_config
 from dialogue.service.settings import Settings
 
 
@@ -56,17 +63,21 @@ class HeaderTimeoutH11Protocol(H11Protocol):
             self.transport.close()
 
 
-def uvicorn_options(settings: Settings) -> dict[str, Any]:
-    protocol = type(
-        "ClarifyH11Protocol",
-        (HeaderTimeoutH11Protocol,),
-        {"header_timeout_s": settings.header_timeout_s},
-    )
+class ClarifyH11Protocol(HeaderTimeoutH11Protocol):
+    """The protocol this process serves with; a module-level class, so that uvicorn can hand
+    it to worker processes (its deadline is set from the settings in each process)."""
+
+
+def uvicorn_options(settings: Settings, log_level: str) -> dict[str, Any]:
+    ClarifyH11Protocol.header_timeout_s = settings.header_timeout_s
     trusted = settings.trusted_proxies
     return {
         "host": settings.host,
         "port": settings.port,
-        "http": protocol,
+        "http": ClarifyH11Protocol,
+        "log_level": log_level,
+        "log_config": log_config(settings.log_format, log_level),
+        "access_log": False,
         "h11_max_incomplete_event_size": settings.max_header_bytes,
         "limit_concurrency": settings.max_connections,
         "proxy_headers": bool(trusted),
@@ -76,4 +87,24 @@ def uvicorn_options(settings: Settings) -> dict[str, Any]:
 
 
 def run(app: Any, settings: Settings, log_level: str) -> None:
-    uvicorn.run(app, log_level=log_level, **uvicorn_options(settings))
+    uvicorn.run(app, **uvicorn_options(settings, log_level))
+
+
+def run_workers(settings: Settings, log_level: str) -> None:
+    """`settings.workers` processes on one port; each reads its settings from the
+    environment (the caller has put there what its flags set)."""
+    uvicorn.run(
+        f"{__name__}:worker_app",
+        factory=True,
+        workers=settings.workers,
+        **uvicorn_options(settings, log_level),
+    )
+
+
+def worker_app() -> Any:
+    """The app of one worker process (uvicorn calls this in each)."""
+    from dialogue.service.app import create_app
+
+    settings = Settings()
+    ClarifyH11Protocol.header_timeout_s = settings.header_timeout_s
+    return create_app(settings)

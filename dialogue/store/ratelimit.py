@@ -22,7 +22,7 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import SQLAlchemyError
 
-from dialogue.store.sql import StoreError
+from dialogue.store.sql import StoreError, schema_lock
 
 log = logging.getLogger("clarify.store")
 
@@ -87,6 +87,7 @@ class SharedRateLimiter:
         self._warned_at = 0.0
         try:
             with self.engine.begin() as conn:
+                schema_lock(conn)  # CREATE ... IF NOT EXISTS races between processes
                 conn.exec_driver_sql(_CREATE)
         except SQLAlchemyError as exc:
             name = exc.__class__.__name__

@@ -201,7 +201,11 @@ class EventStore:
         if sqlite:
             event.listen(self.engine, "connect", lambda conn, _record: _sqlite_pragmas(conn, mode))
         try:
-            metadata.create_all(self.engine)
+            with self.engine.connect() as conn, conn.begin():
+                # Several processes may start at once on a new database: one creates the
+                # tables, the others wait for it and then find them.
+                schema_lock(conn)
+                metadata.create_all(conn)
         except SQLAlchemyError as exc:
             raise StoreError(f"cannot create tables in {_safe_url(url)}: {exc}") from exc
 
@@ -425,6 +429,18 @@ class EventStore:
                 self._remember(conn, (key, request_hash, status, body), time.time())
         except IntegrityError:
             pass
+
+
+# The key of the PostgreSQL advisory lock taken while creating tables ("clarify" in ASCII).
+SCHEMA_LOCK_KEY = 0x636C61726966
+
+
+def schema_lock(conn: Connection) -> None:
+    """Lock out other processes creating tables until this transaction ends."""
+    if conn.dialect.name == "sqlite":
+        conn.exec_driver_sql("BEGIN IMMEDIATE")
+    elif conn.dialect.name == "postgresql":
+        conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": SCHEMA_LOCK_KEY})
 
 
 def _safe_url(url: str) -> str:

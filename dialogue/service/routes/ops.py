@@ -23,7 +23,9 @@ from dialogue.service.metrics import exposition
 
 router = APIRouter(tags=["ops"])
 
-NOT_READY = {503: {"model": schemas.ReadyOut, "description": "not ready (see Retry-After)"}}
+NOT_READY: dict[int | str, dict[str, Any]] = {
+    503: {"model": schemas.ReadyOut, "description": "not ready (see Retry-After)"}
+}
 
 
 @router.get("/health", response_model=schemas.HealthOut)
@@ -32,7 +34,7 @@ async def health() -> dict[str, str]:
 
 
 def model_state(request: Request) -> str:
-    """"off" (no model configured), "ready", "failed" (see the log) or "loading"."""
+    """ "off" (no model configured), "ready", "failed" (see the log) or "loading"."""
     state = request.app.state
     if state.manager.language is not None:
         return "ready" if state.manager.language.model is not None else "off"

@@ -235,7 +235,9 @@ def test_structured_turns_are_served_while_the_model_loads(db_url):
         assert r.status_code == 503 and r.json() == expected and r.headers["Retry-After"]
         assert c.get("/ready/database").status_code == 200
         assert c.get("/ready/model").status_code == 503
-        created = c.post("/v1/sessions", json={"domain": "dishwasher", "policy": {"name": "always"}})
+        created = c.post(
+            "/v1/sessions", json={"domain": "dishwasher", "policy": {"name": "always"}}
+        )
         session = created.json()["session"]
         sid, obj = session["id"], session["proposal"]["object"]
         r = c.post(f"/v1/sessions/{sid}/messages", json={"text": "looks good"})

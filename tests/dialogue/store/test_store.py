@@ -3,14 +3,9 @@ PostgreSQL server binaries are installed, a throwaway local PostgreSQL cluster."
 
 from __future__ import annotations
 
-import itertools
-import os
-import pwd
-import shutil
 import sqlite3
-import subprocess
-import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,7 +13,7 @@ import pytest
 
 from dialogue.sessions.session import Event
 from dialogue.store.sql import EventStore, SequenceConflict, StoreError
-from tests.server_process import free_port
+from tests import postgres as pg
 
 
 def _event(seq: int, kind: str = "said") -> Event:
@@ -27,54 +22,19 @@ def _event(seq: int, kind: str = "said") -> Event:
 
 @pytest.fixture(scope="module")
 def postgres() -> Iterator[str]:
-    """A PostgreSQL cluster in a temporary directory, on a Unix socket only; yields a URL
-    template with `{db}` for the database name."""
-    initdb, pg_ctl = shutil.which("initdb"), shutil.which("pg_ctl")
-    if initdb is None or pg_ctl is None:
-        pytest.skip("the PostgreSQL server binaries (initdb, pg_ctl) are not installed")
-    # Not under pytest's tmp_path: that is private to root, and initdb must not run as root.
-    root = Path(tempfile.mkdtemp(prefix="clarify-pg-"))
-    data, sock = root / "data", root / "sock"
-    sock.mkdir()
-    run_as: list[str] = []
-    if os.geteuid() == 0:  # initdb refuses to run as root
-        try:
-            pwd.getpwnam("postgres")
-        except KeyError:
-            pytest.skip("running as root and there is no 'postgres' user to run initdb as")
-        run_as = ["runuser", "-u", "postgres", "--"]
-        shutil.chown(root, "postgres")
-        shutil.chown(sock, "postgres")
-    port = free_port()
-
-    def run(*args: str) -> None:
-        subprocess.run([*run_as, *args], check=True, capture_output=True, timeout=120)
-
-    run(initdb, "-D", str(data), "-A", "trust", "-U", "clarify", "--no-sync")
-    options = f"-k {sock} -c listen_addresses='' -p {port} -c fsync=off"
-    run(pg_ctl, "-D", str(data), "-o", options, "-l", str(root / "log"), "-w", "start")
+    """A throwaway PostgreSQL cluster (tests/postgres.py); yields a URL template with `{db}`."""
     try:
-        yield f"postgresql+psycopg://clarify@/{{db}}?host={sock}&port={port}"
-    finally:
-        run(pg_ctl, "-D", str(data), "-m", "immediate", "stop")
-        shutil.rmtree(root, ignore_errors=True)
-
-
-_names = itertools.count()
+        with pg.cluster() as template:
+            yield template
+    except pg.Unavailable as exc:
+        pytest.skip(str(exc))
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
 def url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     if request.param == "sqlite":
         return f"sqlite:///{tmp_path / 's.db'}"
-    template: str = request.getfixturevalue("postgres")
-    import psycopg
-
-    name = f"t{next(_names)}"
-    admin = template.format(db="postgres").replace("postgresql+psycopg", "postgresql")
-    with psycopg.connect(admin, autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    return template.format(db=name)
+    return pg.new_database(request.getfixturevalue("postgres"))
 
 
 @pytest.fixture
@@ -252,3 +212,152 @@ def test_the_service_answers_such_names_with_a_422_before_the_database(url):
             assert "INSERT" not in r.text and "Retry-After" not in r.headers
             r = client.post("/v1/sessions", json={"domain": name})
             assert r.status_code == 422, r.text
+
+
+# ---------------------------------------------------------------- many processes on one database
+
+
+def test_head_is_the_live_sessions_owner_and_last_event(store):
+    from dialogue.store.sql import SessionHead
+
+    assert store.head("s1") == SessionHead("alice", 1)
+    store.append("s1", [_event(2), _event(3)], after_seq=1)
+    assert store.head("s1") == SessionHead("alice", 3)
+    assert [e.seq for e in store.events("s1", after=1)] == [2, 3]
+    assert store.head("nope") is None
+    store.delete("s1")
+    assert store.head("s1") is None
+
+
+def test_an_append_to_a_deleted_session_writes_nothing(store):
+    from dialogue.store.sql import SessionGone
+
+    other = EventStore(store.url)  # another process
+    try:
+        assert other.delete("s1") is True
+        with pytest.raises(SessionGone):
+            store.append("s1", [_event(2)], after_seq=1)
+        with pytest.raises(SessionGone):
+            store.append("never", [_event(2)], after_seq=1)
+        assert [e.seq for e in store.events("s1")] == [1]
+    finally:
+        other.close()
+
+
+def test_racing_deletes_and_appends_leave_no_event_after_the_delete(store):
+    """Appends from one store race a delete from another: no append that began after the
+    delete returned succeeds, and every append that succeeded is in the log."""
+    from dialogue.store.sql import SessionGone
+
+    other = EventStore(store.url)
+    try:
+        done: list[int] = []
+        late: list[int] = []
+        deleted = threading.Event()
+
+        def appender() -> None:
+            seq = 1
+            while True:
+                began_after_delete = deleted.is_set()
+                try:
+                    store.append("s1", [_event(seq + 1)], after_seq=seq)
+                except SessionGone:
+                    return
+                seq += 1
+                done.append(seq)
+                if began_after_delete:
+                    late.append(seq)
+
+        thread = threading.Thread(target=appender)
+        thread.start()
+        while len(done) < 20 and thread.is_alive():
+            time.sleep(0.001)
+        assert other.delete("s1") is True
+        deleted.set()
+        thread.join(timeout=30)
+        assert not thread.is_alive() and late == []
+        assert [e.seq for e in store.events("s1")] == list(range(1, done[-1] + 1))
+    finally:
+        other.close()
+
+
+def test_the_same_idempotency_key_from_two_processes_is_stored_once(store):
+    """Two stores create a session under one idempotency key at once: one commits, the other
+    gets DuplicateRequest carrying the winner's stored response, and only one session exists."""
+    from dialogue.store.sql import DuplicateRequest
+
+    other = EventStore(store.url)
+    try:
+        barrier = threading.Barrier(2)
+        outcomes: list[object] = []
+
+        def create(s: EventStore, sid: str) -> None:
+            barrier.wait()
+            try:
+                s.create(sid, "alice", "d", [_event(1, "created")], ("k", "h", 201, sid))
+                outcomes.append("ok")
+            except DuplicateRequest as exc:
+                outcomes.append(exc)
+
+        threads = [
+            threading.Thread(target=create, args=(store, "a1")),
+            threading.Thread(target=create, args=(other, "b1")),
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=60)
+        assert outcomes.count("ok") == 1
+        (dup,) = [o for o in outcomes if isinstance(o, DuplicateRequest)]
+        assert dup.stored is not None and dup.stored.status == 201
+        winner = dup.stored.body
+        assert {r.id for r in store.list_sessions(None, all_owners=True)} == {"s1", winner}
+        assert "k" not in str(dup) and "INSERT" not in str(dup)
+    finally:
+        other.close()
+
+
+def test_the_shared_rate_limit_holds_across_processes(postgres):
+    """Two limiters (two processes) on one database share each client's bucket."""
+    from dialogue.store.ratelimit import SharedRateLimiter
+
+    url = pg.new_database(postgres)
+
+    def never(client: str) -> float:
+        raise AssertionError("the database is up: no fallback")
+
+    a = SharedRateLimiter(url, rate=0.001, burst=10, fallback=never)
+    b = SharedRateLimiter(url, rate=0.001, burst=10, fallback=never)
+    try:
+        waits = [(a if i % 2 else b).acquire("key:robot") for i in range(30)]
+        assert sum(w == 0.0 for w in waits) == 10  # the burst, once, not once per process
+        assert all(w > 0 for w in waits[10:])
+        assert a.acquire("key:other") == 0.0  # another client has its own bucket
+    finally:
+        a.close()
+        b.close()
+
+
+def test_the_shared_rate_limit_falls_back_to_the_process_when_the_database_is_gone(postgres):
+    from sqlalchemy import create_engine
+
+    from dialogue.store.ratelimit import SharedRateLimiter
+
+    url = pg.new_database(postgres)
+    calls: list[str] = []
+    limiter = SharedRateLimiter(url, rate=1.0, burst=1, fallback=lambda c: calls.append(c) or 0.0)
+    limiter.engine.dispose()
+    # the same database, on a port nothing listens on: as if the server had gone away
+    limiter.engine = create_engine(url.replace("port=", "port=1"))
+    try:
+        assert limiter.acquire("key:robot") == 0.0
+        assert calls == ["key:robot"]
+    finally:
+        limiter.close()
+
+
+def test_the_shared_rate_limit_refuses_sqlite(tmp_path):
+    from dialogue.store.ratelimit import SharedRateLimiter
+
+    with pytest.raises(StoreError, match="needs PostgreSQL"):
+        SharedRateLimiter(f"sqlite:///{tmp_path / 'r.db'}", 1.0, 1, fallback=lambda c: 0.0)
