@@ -92,7 +92,7 @@ def _serve(args: argparse.Namespace) -> int:
         # Started before the service's own imports, so that the model loads beside them.
         from dialogue.model.process import ModelProcess
 
-        started = ModelProcess(threads=settings.model_threads)
+        started = ModelProcess(threads=settings.model_threads, factory=settings.model_factory)
     try:
         import functools
 
@@ -135,7 +135,12 @@ def _serve_workers(settings: Any, overrides: dict[str, Any], log_level: str) -> 
 
         key = secrets.token_bytes(32)
         socket_path = str(private / "model.sock")
-        model = ModelProcess(threads=settings.model_threads, listen=socket_path, authkey=key)
+        model = ModelProcess(
+            threads=settings.model_threads,
+            factory=settings.model_factory,
+            listen=socket_path,
+            authkey=key,
+        )
         model.supervise()
         env["CLARIFY_MODEL_SOCKET"] = socket_path
         env["CLARIFY_MODEL_AUTHKEY"] = key.hex()

@@ -35,6 +35,7 @@ class ServerProcess:
         workers: int = 1,
         log: Path | None = None,
         ready_path: str = "/ready",
+        log_level: str = "warning",
     ) -> None:
         self.database = database
         self.model = model
@@ -42,6 +43,7 @@ class ServerProcess:
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         self.workers = workers
         self.ready_path = ready_path
+        self.log_level = log_level
         if isinstance(database, Path):
             self.url_of_database = f"sqlite:///{database}"
             self.log_path = log or database.with_suffix(".log")
@@ -68,7 +70,7 @@ class ServerProcess:
             "--database",
             self.url_of_database,
             "--log-level",
-            "warning",
+            self.log_level,
         ]
         if not self.model:
             args.append("--no-model")

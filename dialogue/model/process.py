@@ -33,6 +33,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from multiprocessing import AuthenticationError
 from multiprocessing.connection import Client, Connection, Listener
 from pathlib import Path
 from typing import Any
@@ -303,7 +304,7 @@ class ModelClient:
             conn = Client(self.path, family="AF_UNIX", authkey=self._authkey)
             conn.send(("hello", (), {}))
             kind, payload = conn.recv()
-        except (OSError, EOFError) as exc:
+        except (OSError, EOFError, AuthenticationError) as exc:
             raise ModelUnavailableError("the model process is starting; try again") from exc
         name, pid = payload
         self.name, self._model_pid, self._conn = str(name), int(pid), conn
@@ -384,7 +385,7 @@ def _listen(path: str, authkey: bytes, model: LanguageModel, turn: threading.Loc
         while True:
             try:
                 conn = listener.accept()
-            except (OSError, EOFError):  # a client that failed the key check, or hung up
+            except (OSError, EOFError, AuthenticationError):  # a wrong key, or it hung up
                 continue
             threading.Thread(target=_serve, args=(conn, model, turn), daemon=True).start()
 

@@ -59,7 +59,9 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
                 client.wait_ready()
                 model = client
             elif started is not None or settings.model_process:
-                process = started or ModelProcess(threads=settings.model_threads)
+                process = started or ModelProcess(
+                    threads=settings.model_threads, factory=settings.model_factory
+                )
                 app.state.model_process = process
                 process.wait_ready()
                 model = process

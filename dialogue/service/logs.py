@@ -35,7 +35,8 @@ class RequestIdFilter(logging.Filter):
 
 
 class JsonFormatter(logging.Formatter):
-    """{"time", "level", "logger", "message", "request_id", ...extra fields, "exception"}."""
+    """{"time", "level", "logger", "pid", "message", "request_id", ...extra fields,
+    "exception"}."""
 
     def format(self, record: logging.LogRecord) -> str:
         line: dict[str, Any] = {
@@ -43,6 +44,7 @@ class JsonFormatter(logging.Formatter):
             + f".{int(record.msecs):03d}Z",
             "level": record.levelname.lower(),
             "logger": record.name,
+            "pid": record.process,  # which worker, under --workers
             "message": record.getMessage(),
         }
         rid = getattr(record, "request_id", None) or request_id.get()

@@ -32,6 +32,8 @@ class Settings(BaseSettings):
     # operators to set).
     model_socket: str | None = None
     model_authkey: str | None = None
+    # "module:function" building a stand-in for the real model in the model process (tests).
+    model_factory: str | None = None
     # "json" (one object per line, with the request id) or "text".
     log_format: Literal["json", "text"] = "json"
     host: str = "127.0.0.1"

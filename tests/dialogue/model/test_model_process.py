@@ -187,3 +187,92 @@ def test_the_service_answers_503_while_a_hung_model_is_replaced(tmp_path):
             assert process.restarts == 1
     finally:
         process.close()
+
+
+# ---------------------------------------------------------------- one model for many workers
+
+
+@pytest.fixture
+def shared(tmp_path):
+    """A model process listening on a socket, kept running by its supervisor."""
+    key = os.urandom(32)
+    path = str(tmp_path / "model.sock")
+    with ModelProcess(factory=FAKE, listen=path, authkey=key) as process:
+        process.wait_ready(timeout_s=60)
+        process.supervise()
+        yield process, path, key
+
+
+def test_many_clients_share_one_model_process(shared):
+    from dialogue.model.process import ModelClient
+
+    process, path, key = shared
+    clients = [ModelClient(path, key) for _ in range(3)]
+    local = FakeLanguageModel()
+    try:
+        for client in clients:
+            client.wait_ready(timeout_s=30)
+        assert {c.name for c in clients} == {local.name}
+        answers: list[list[float]] = []
+        threads = [
+            threading.Thread(target=lambda c=c: answers.append(c.score("p", "q", ["ab", "c"])))
+            for c in clients
+            for _ in range(5)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=30)
+        assert answers == [local.score("p", "q", ["ab", "c"])] * 15
+        kwargs = {"max_new_tokens": 4, "time_budget_s": 1.0, "seed": 2}
+        assert clients[0].generate("p", "hi", **kwargs) == local.generate("p", "hi", **kwargs)
+        with pytest.raises(ModelError, match="max_new_tokens must be at least 1"):
+            clients[1].generate("", "x", max_new_tokens=0, time_budget_s=1.0)
+    finally:
+        for client in clients:
+            client.close()
+
+
+def test_a_client_without_the_key_is_refused(shared):
+    from dialogue.model.process import ModelClient
+
+    _, path, _ = shared
+    intruder = ModelClient(path, b"not the key")
+    with pytest.raises(ModelUnavailableError):
+        intruder.wait_ready(timeout_s=0.5)
+
+
+def test_a_killed_shared_model_is_started_again_by_its_supervisor(shared):
+    from dialogue.model.process import ModelClient
+
+    process, path, key = shared
+    client = ModelClient(path, key)
+    client.wait_ready(timeout_s=30)
+    first = process.pid
+    os.kill(first, signal.SIGKILL)
+    assert _gone(first, 10)
+    with pytest.raises(ModelUnavailableError):
+        client.score("", "x", ["y"])  # the call that met the dead model fails, alone
+    client.wait_ready(timeout_s=60)
+    assert client.score("", "x", ["yz"]) == [-2.0]
+    assert process.restarts == 1 and process.pid != first
+    client.close()
+
+
+def test_a_hung_shared_model_is_killed_by_the_client_and_replaced(tmp_path):
+    from dialogue.model.process import ModelClient
+
+    key = os.urandom(32)
+    path = str(tmp_path / "m.sock")
+    with ModelProcess(factory=SLEEPY, listen=path, authkey=key) as process:
+        process.wait_ready(timeout_s=60)
+        process.supervise()
+        hung = process.pid
+        client = ModelClient(path, key, call_timeout_s=0.5)
+        client.wait_ready(timeout_s=30)
+        with pytest.raises(ModelUnavailableError, match="did not answer within 0.5 s"):
+            client.score("", "x", ["y"])
+        assert _gone(hung, 10)
+        client.wait_ready(timeout_s=60)
+        assert process.pid != hung
+        client.close()

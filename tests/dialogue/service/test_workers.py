@@ -1,0 +1,92 @@
+"""`clarify serve --workers N`: N server processes on one port, one model process for all of
+them, /metrics summed over the workers, JSON logs naming the request and the worker."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.server_process import ServerProcess, _tree
+
+pytestmark = pytest.mark.slow
+
+FAKE = {
+    "CLARIFY_MODEL_FACTORY": "dialogue.model.fake:FakeLanguageModel",
+    "CLARIFY_RATE_LIMIT_PER_SECOND": "100000",
+    "CLARIFY_RATE_LIMIT_BURST": "100000",
+    "CLARIFY_LOG_FORMAT": "json",
+}
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except FileNotFoundError:
+        return ""
+
+
+def test_two_workers_share_one_model_and_one_metrics_page(tmp_path):
+    server = ServerProcess(tmp_path / "w.db", model=True, env=FAKE, workers=2, log_level="info")
+    server.start(timeout=120)
+    try:
+        assert server.proc is not None
+        commands = [_cmdline(p) for p in _tree(server.proc.pid)[1:]]
+        models = [c for c in commands if "dialogue.model.process" in c]
+        workers = [c for c in commands if "multiprocessing" in c and "spawn" in c]
+        assert len(models) == 1 and "--listen" in models[0], commands
+        assert len(workers) == 2, commands
+        texts = 0
+        ids: list[str] = []
+        for i in range(40):  # a new connection each time: the workers take turns accepting
+            created = httpx.post(
+                f"{server.url}/v1/sessions", json={"domain": "dishwasher"}, timeout=30
+            )
+            assert created.status_code == 201, created.text
+            ids.append(created.headers["X-Request-ID"])
+            sid = created.json()["session"]["id"]
+            # no grounded evidence in the text: the parser asks the (shared, fake) model
+            r = httpx.post(
+                f"{server.url}/v1/sessions/{sid}/messages", json={"text": "qwzx blorp"}, timeout=30
+            )
+            assert r.status_code == 200, r.text
+            texts += 1
+        page = httpx.get(f"{server.url}/metrics", timeout=10).text
+        model_reads = re.search(r'^clarify_parse_path_total\{path="model"\} (\S+)$', page, re.M)
+        assert model_reads is not None and float(model_reads.group(1)) == texts
+        created_lines = re.search(
+            r'^clarify_requests_total\{method="POST",route="/v1/sessions",status="201"\} (\S+)$',
+            page,
+            re.M,
+        )
+        assert created_lines is not None and float(created_lines.group(1)) == 40
+        assert "clarify_model_call_seconds_bucket" in page
+    finally:
+        server.stop()
+    lines = [json.loads(x) for x in server.log_path.read_text().splitlines() if x.startswith("{")]
+    served_by = {x["pid"] for x in lines if x["logger"] == "clarify.access"}
+    assert len(served_by) == 2  # both workers answered requests
+    assert len(set(ids)) == 40
+
+
+def test_the_json_access_log_names_each_request_by_its_id_and_route(tmp_path):
+    env = {**FAKE, "CLARIFY_LOAD_MODEL": "false"}
+    server = ServerProcess(tmp_path / "l.db", env=env, log_level="info")
+    server.start(timeout=120)
+    try:
+        created = httpx.post(f"{server.url}/v1/sessions", json={"domain": "dishwasher"})
+        sid = created.json()["session"]["id"]
+        r = httpx.get(f"{server.url}/v1/sessions/{sid}/belief")
+        missing = httpx.get(f"{server.url}/v1/sessions/{'0' * 32}")
+    finally:
+        server.stop()
+    lines = [json.loads(x) for x in server.log_path.read_text().splitlines() if x.startswith("{")]
+    access = {x["request_id"]: x for x in lines if x["logger"] == "clarify.access"}
+    belief = access[r.headers["X-Request-ID"]]
+    assert belief["route"] == "/v1/sessions/{session_id}/belief" and belief["status"] == 200
+    assert belief["level"] == "info" and belief["ms"] > 0 and sid in belief["message"]
+    assert access[missing.headers["X-Request-ID"]]["status"] == 404
+    assert access[created.headers["X-Request-ID"]]["status"] == 201
