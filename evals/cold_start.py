@@ -1,13 +1,14 @@
-"""Cold start of the service with the real model: seconds from launch to `/ready`, and where
-they go.
+"""Cold start of the service with the real model: seconds from launch to the first structured
+turn served, and to `/ready` (the model loaded too), and where they go.
 
     python -m evals.cold_start [--runs 3]
 
 Each run launches `clarify serve` in a fresh process on a fresh database, using the converted
 weights already cached on disk (the first run converts them if the cache is empty, so it is
-reported and left out of the median). Then one more fresh process times the stages of loading
-the model in order: Python and the service's own imports, `import torch`, transformers' Llama
-modelling code, and reading tokenizer and weights.
+reported and left out of the medians). It polls `/ready/database`, then sends a session and one
+structured turn (which need no model), then polls `/ready`. Then one more fresh process times
+the stages of loading the model in order: Python and the service's own imports, `import
+torch`, transformers' Llama modelling code, and reading tokenizer and weights.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +43,34 @@ print(json.dumps({"service imports": t1 - t0, "import torch": t2 - t1,
 """
 
 
+def first_structured_turn(url: str) -> float:
+    """Seconds to create a session and accept its first proposal (no model needed)."""
+    import httpx
+
+    started = time.perf_counter()
+    body = {"domain": "dishwasher", "policy": {"name": "never"}}
+    created = httpx.post(f"{url}/v1/sessions", json=body, timeout=30)
+    created.raise_for_status()
+    session = created.json()["session"]
+    accept = {"kind": "acceptance", "object": session["proposal"]["object"]}
+    httpx.post(
+        f"{url}/v1/sessions/{session['id']}/observations", json=accept, timeout=30
+    ).raise_for_status()
+    return time.perf_counter() - started
+
+
+def wait_ready(url: str, timeout: float) -> float:
+    """Seconds until `/ready` answers 200 (the model has loaded)."""
+    import httpx
+
+    started = time.perf_counter()
+    while time.perf_counter() - started < timeout:
+        if httpx.get(f"{url}/ready", timeout=5).status_code == 200:
+            return time.perf_counter() - started
+        time.sleep(0.02)
+    raise TimeoutError(f"/ready did not turn 200 within {timeout} s")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runs", type=int, default=3)
@@ -50,19 +80,29 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from tests.server_process import ServerProcess
 
-    times = []
+    structured, times = [], []
     for i in range(args.runs + 1):
         db = Path(tempfile.mkdtemp(prefix="clarify-cold-")) / "cold.db"
-        server = ServerProcess(db, model=True)
+        server = ServerProcess(db, model=True, ready_path="/ready/database")
         try:
-            seconds = server.start(timeout=300)
+            database = server.start(timeout=300)
+            turn = database + first_structured_turn(server.url)
+            ready = database + wait_ready(server.url, timeout=300)
         finally:
             server.stop()
         label = "warm-up (may convert)" if i == 0 else f"run {i}"
-        print(f"{label}: /ready after {seconds:.2f} s", flush=True)
+        print(
+            f"{label}: database ready after {database:.2f} s, first structured turn served "
+            f"after {turn:.2f} s, /ready (model loaded) after {ready:.2f} s",
+            flush=True,
+        )
         if i:
-            times.append(seconds)
-    print(f"median of {len(times)}: {statistics.median(times):.2f} s (target <= 3 s)")
+            structured.append(turn)
+            times.append(ready)
+    print(
+        f"median of {len(times)}: first structured turn {statistics.median(structured):.2f} s "
+        f"(target <= 1 s), /ready {statistics.median(times):.2f} s (target <= 3 s)"
+    )
     out = subprocess.run(
         [sys.executable, "-c", STAGES], cwd=ROOT, capture_output=True, text=True, check=True
     )

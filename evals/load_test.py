@@ -1,12 +1,15 @@
 """Load test of the service on loopback: capacity, latency, and behaviour at twice capacity.
 
     python -m evals.load_test [--url URL] [--seconds 10] [--concurrency 16] [--chat] [--overload]
+                              [--database sqlite|postgresql] [--workers N]
 
 Without --url it starts `clarify serve` itself (structured runs with --no-model; --chat loads
-the real model) and also reports the server's CPU time per turn. Structured turns are
-observations that accept the robot's proposal (policy `never`), each client on its own session
-so that sessions do not queue behind each other's locks; chat turns post free text that the
-model must read.
+the real model) and also reports the server's CPU time per turn (every worker and the model
+process; with --database postgresql, a throwaway cluster started as the tests start one, whose
+own CPU per turn is reported beside it). `--workers N` runs N server processes on the port.
+Structured turns are observations that accept the robot's proposal (policy `never`), each
+client on its own session so that sessions do not queue behind each other's locks; chat turns
+post free text that the model must read.
 
 Capacity is measured closed-loop: `concurrency` clients, each sending its next turn when the
 last is answered. With --overload it then offers twice that capacity open-loop (arrivals on a
@@ -21,8 +24,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -218,27 +223,55 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--overload", action="store_true", help="then offer twice the measured capacity"
     )
+    parser.add_argument("--database", choices=["sqlite", "postgresql"], default="sqlite")
+    parser.add_argument("--workers", type=int, default=1, help="server processes on the port")
+    parser.add_argument(
+        "--rate-limit-scope",
+        choices=["auto", "database", "process"],
+        default="auto",
+        help="where the server counts its (here very high) rate limit; auto: the database "
+        "on PostgreSQL",
+    )
     args = parser.parse_args(argv)
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     server = None
+    database = None
     url = args.url
     if url is None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
         from tests.server_process import ServerProcess
 
-        db = Path(tempfile.mkdtemp(prefix="clarify-load-")) / "load.db"
-        server = ServerProcess(
-            db,
-            model=args.chat,
-            env={"CLARIFY_RATE_LIMIT_PER_SECOND": "100000", "CLARIFY_RATE_LIMIT_BURST": "100000"},
-        )
+        folder = Path(tempfile.mkdtemp(prefix="clarify-load-"))
+        env = {
+            "CLARIFY_RATE_LIMIT_PER_SECOND": "100000",
+            "CLARIFY_RATE_LIMIT_BURST": "100000",
+            "CLARIFY_RATE_LIMIT_SCOPE": args.rate_limit_scope,
+        }
+        if args.database == "postgresql":
+            from tests import postgres as pg
+
+            database = pg.new_database(stack.enter_context(pg.cluster()))
+            server = ServerProcess(
+                database, model=args.chat, env=env, workers=args.workers, log=folder / "s.log"
+            )
+        else:
+            server = ServerProcess(
+                folder / "load.db", model=args.chat, env=env, workers=args.workers
+            )
         print(f"server ready in {server.start(timeout=180):.1f} s", flush=True)
         url = server.url
     try:
         kind = "chat (model)" if args.chat else "structured"
         cpu_before = server.cpu_seconds() if server is not None else 0.0
+        db_before = _postgres_cpu(database)
         result = asyncio.run(closed_loop(url, args.seconds, args.concurrency, args.chat))
         print(
-            f"{kind}, {args.concurrency} clients: {result['turns_per_s']:.1f} turns/s, "
+            f"{kind}, {args.concurrency} clients, {args.database}, {args.workers} "
+            f"process(es): {result['turns_per_s']:.1f} turns/s, "
             f"p50 {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms, "
             f"statuses {result['statuses']}",
             flush=True,
@@ -247,7 +280,11 @@ def main(argv: list[str] | None = None) -> int:
             # The server's own CPU per turn, which the load generator on these cores cannot
             # inflate (it includes the sessions the clients create).
             used = server.cpu_seconds() - cpu_before
-            print(f"server CPU: {used / result['ok'] * 1e3:.2f} ms per turn", flush=True)
+            line = f"server CPU: {used / result['ok'] * 1e3:.2f} ms per turn"
+            if database is not None:
+                db_used = _postgres_cpu(database) - db_before
+                line += f", PostgreSQL CPU: {db_used / result['ok'] * 1e3:.2f} ms per turn"
+            print(line, flush=True)
         if args.overload:
             rate = 2 * float(result["turns_per_s"])
             over = asyncio.run(open_loop(url, args.seconds, rate, args.chat))
@@ -264,6 +301,31 @@ def main(argv: list[str] | None = None) -> int:
         if server is not None:
             server.stop()
     return 0
+
+
+def _postgres_cpu(url: str | None) -> float:
+    """CPU seconds used so far by the PostgreSQL cluster behind `url` (its postmaster and
+    backends, read from /proc), 0.0 without one."""
+    if url is None:
+        return 0.0
+    import psycopg
+
+    from tests.server_process import _cpu_seconds, _tree
+
+    with psycopg.connect(url.replace("postgresql+psycopg", "postgresql")) as conn:
+        row = conn.execute("SELECT setting FROM pg_settings WHERE name='data_directory'").fetchone()
+    assert row is not None
+    try:
+        postmaster = int((Path(row[0]) / "postmaster.pid").read_text().split()[0])
+    except PermissionError:  # the cluster runs as another user: read it as that user
+        out = subprocess.run(
+            ["runuser", "-u", "postgres", "--", "head", "-1", f"{row[0]}/postmaster.pid"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        postmaster = int(out.stdout.split()[0])
+    return sum(_cpu_seconds(pid) for pid in _tree(postmaster))
 
 
 if __name__ == "__main__":

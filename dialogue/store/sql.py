@@ -86,7 +86,6 @@ idempotency = Table(
 
 
 # The hot statements, built once (SQLAlchemy still caches their compiled form per dialect).
-_LAST_SEQ = select(func.max(events.c.seq)).where(events.c.session_id == bindparam("session_id"))
 _INSERT_EVENT = insert(events)
 # A live session's owner and last event number, in one query: the primary key finds the row and
 # the unique (session_id, seq) index gives the maximum without reading the log.
@@ -98,9 +97,18 @@ _HEAD = select(
     .label("last_seq"),
 ).where(sessions.c.id == bindparam("session_id"), sessions.c.deleted_at.is_(None))
 # The row every writer of one session locks first (a no-op clause on SQLite, which has one
-# writer at a time anyway), so appends and the delete of a session take turns.
+# writer at a time anyway), so appends and the delete of a session take turns; with it, in the
+# same round trip, whether the session is deleted and its last event number.
 _LOCK_SESSION = (
-    select(sessions.c.deleted_at).where(sessions.c.id == bindparam("session_id")).with_for_update()
+    select(
+        sessions.c.deleted_at,
+        select(func.max(events.c.seq))
+        .where(events.c.session_id == sessions.c.id)
+        .scalar_subquery()
+        .label("last_seq"),
+    )
+    .where(sessions.c.id == bindparam("session_id"))
+    .with_for_update(of=sessions)
 )
 
 
@@ -286,7 +294,7 @@ class EventStore:
                 row = conn.execute(_LOCK_SESSION, {"session_id": session_id}).first()
                 if row is None or row.deleted_at is not None:
                     raise SessionGone(f"session {session_id} is deleted")
-                last = conn.execute(_LAST_SEQ, {"session_id": session_id}).scalar_one()
+                last = row.last_seq
                 if last != after_seq:
                     raise SequenceConflict(
                         f"session {session_id} is at event {last}, not {after_seq}"
