@@ -250,18 +250,34 @@ class SessionManager:
 
         return await anyio.to_thread.run_sync(read)
 
-    async def delete(self, session_id: str, owner: str | None, admin: bool = False) -> None:
+    async def delete(
+        self, session_id: str, owner: str | None, admin: bool = False, idem: Idem = None
+    ) -> None:
+        """Delete the session, storing the 204 under `idem` in the same transaction; a repeat
+        of a delete another process has applied raises DuplicateRequest with its response."""
         _check_id(session_id)
 
         def work() -> None:
-            self._head(session_id, owner, admin)
-            deleted = self.store.delete(session_id)
+            try:
+                self._head(session_id, owner, admin)
+            except NotFoundError:
+                self._raise_if_stored(idem)
+                raise
+            deleted = self.store.delete(session_id, _stored(idem, ""))
             self._forget(session_id)
             if not deleted:  # another process deleted it meanwhile
+                self._raise_if_stored(idem)
                 raise NotFoundError(f"no session {_short(session_id)}")
 
         async with self._locked(session_id):
             await anyio.to_thread.run_sync(work)
+
+    def _raise_if_stored(self, idem: Idem) -> None:
+        """DuplicateRequest if a request under this idempotency key was stored meanwhile."""
+        if idem is not None:
+            prior = self.store.stored_response(idem[0])
+            if prior is not None:
+                raise DuplicateRequest(idem[0], idem[1], prior)
 
     def _head(self, session_id: str, owner: str | None, admin: bool) -> SessionHead:
         """The live session's head, checked against the caller (NotFoundError otherwise)."""
@@ -332,11 +348,9 @@ class SessionManager:
                     self._forget(session_id)
                     raise NotFoundError(f"no session {_short(session_id)}") from None
                 except SequenceConflict:
-                    # Another process wrote to this session after our check.
-                    if idem is not None:
-                        prior = self.store.stored_response(idem[0])
-                        if prior is not None:  # ... under this request's idempotency key
-                            raise DuplicateRequest(idem[0], idem[1], prior) from None
+                    # Another process wrote to this session after our check (perhaps this
+                    # very request, under its idempotency key: then its response is replayed).
+                    self._raise_if_stored(idem)
                     if attempt == self._conflict_retries:
                         self.observer.conflict_escaped()
                         raise

@@ -316,14 +316,22 @@ class EventStore:
         if stored is not None:
             raise DuplicateRequest(idem[0], idem[1], stored) from exc
 
-    def delete(self, session_id: str) -> bool:
+    def delete(self, session_id: str, idem: tuple[str, str, int, str] | None = None) -> bool:
+        """Mark the session deleted (and store `idem`'s response with it); False if it was
+        deleted already, or is unknown."""
+        now = time.time()
         try:
             with self._writing() as conn:
                 result = conn.execute(
                     update(sessions)
                     .where(sessions.c.id == session_id, sessions.c.deleted_at.is_(None))
-                    .values(deleted_at=time.time())
+                    .values(deleted_at=now)
                 )
+                if result.rowcount:
+                    self._remember(conn, idem, now)
+        except IntegrityError as exc:
+            self._raise_duplicate(idem, exc)
+            raise _failed("deleting the session", exc) from exc
         except SQLAlchemyError as exc:
             raise _failed("deleting the session", exc) from exc
         return bool(result.rowcount)

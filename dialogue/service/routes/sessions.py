@@ -62,11 +62,8 @@ async def get_session(
 async def delete_session(
     session_id: str, manager: ManagerDep, caller: PrincipalDep, idem: IdempotencyDep
 ) -> Response:
-    await manager.delete(session_id, caller.owner, caller.admin)
-    if idem is not None:
-        await anyio.to_thread.run_sync(
-            lambda: manager.store.remember_response(idem.key, idem.request_hash, 204, "")
-        )
+    stored = idem.stored(204) if idem else None
+    await manager.delete(session_id, caller.owner, caller.admin, stored)
     return Response(status_code=204)
 
 

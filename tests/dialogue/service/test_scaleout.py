@@ -260,6 +260,25 @@ def test_the_same_idempotency_key_on_two_processes_is_applied_once(trio):
     ok = [r.json() for r in answers if r.status_code == 200]
     assert ok and all(x == ok[0] for x in ok)
     assert [e["type"] for e in events(b, sid)].count("accepted") == 1
+    # and a delete: both 204 (one of them the replay), or a 409, never a 404 or a 503
+    for i in range(5):
+        sid = create(a, policy="never")["id"]
+        key = f"delete-{i}-{random.random()}"
+
+        async def delete_twice(sid: str = sid, key: str = key) -> list[httpx.Response]:
+            async with httpx.AsyncClient(timeout=60) as client:
+                return await asyncio.gather(
+                    *(
+                        client.delete(f"{url}/v1/sessions/{sid}", headers={"Idempotency-Key": key})
+                        for url in (a, b)
+                    )
+                )
+
+        answers = asyncio.run(delete_twice())
+        for r in answers:
+            clean(r)
+            statuses.append(r.status_code)
+        assert sorted(r.status_code for r in answers) in ([204, 204], [204, 409]), answers
     assert 503 not in statuses
 
 

@@ -41,7 +41,7 @@ def test_two_workers_share_one_model_and_one_metrics_page(tmp_path):
         assert len(workers) == 2, commands
         texts = 0
         ids: list[str] = []
-        for i in range(40):  # a new connection each time: the workers take turns accepting
+        for _ in range(40):  # a new connection each time: the workers take turns accepting
             created = httpx.post(
                 f"{server.url}/v1/sessions", json={"domain": "dishwasher"}, timeout=30
             )
