@@ -17,6 +17,10 @@ in its environment, which `clarify serve` sets from its flags.
 from __future__ import annotations
 
 import asyncio
+import os
+import signal
+import threading
+import time
 from typing import Any
 
 import h11
@@ -107,4 +111,18 @@ def worker_app() -> Any:
 
     settings = Settings()
     ClarifyH11Protocol.header_timeout_s = settings.header_timeout_s
+    _exit_with_parent()
     return create_app(settings)
+
+
+def _exit_with_parent(every_s: float = 0.5) -> None:
+    """A worker whose supervisor died (`kill -9` of `clarify serve`) shuts down instead of
+    serving on alone: uvicorn's workers do not notice it themselves."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os.kill(os.getpid(), signal.SIGTERM)  # uvicorn's own graceful shutdown
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()

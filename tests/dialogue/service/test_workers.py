@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 from pathlib import Path
 
 import httpx
@@ -39,6 +40,10 @@ def test_two_workers_share_one_model_and_one_metrics_page(tmp_path):
         workers = [c for c in commands if "multiprocessing" in c and "spawn" in c]
         assert len(models) == 1 and "--listen" in models[0], commands
         assert len(workers) == 2, commands
+        # /ready answers once one worker is up: wait until both have answered something
+        deadline = time.monotonic() + 60
+        while len(_access_pids(server)) < 2 and time.monotonic() < deadline:
+            httpx.get(f"{server.url}/ready", timeout=10)
         texts = 0
         ids: list[str] = []
         for _ in range(40):  # a new connection each time: the workers take turns accepting
@@ -66,10 +71,18 @@ def test_two_workers_share_one_model_and_one_metrics_page(tmp_path):
         assert "clarify_model_call_seconds_bucket" in page
     finally:
         server.stop()
-    lines = [json.loads(x) for x in server.log_path.read_text().splitlines() if x.startswith("{")]
-    served_by = {x["pid"] for x in lines if x["logger"] == "clarify.access"}
-    assert len(served_by) == 2  # both workers answered requests
+    assert len(_access_pids(server, "/v1/sessions/{session_id}/messages")) == 2  # both served
     assert len(set(ids)) == 40
+
+
+def _access_pids(server: ServerProcess, route: str | None = None) -> set[int]:
+    """The worker pids in the server's access log lines (of `route`, if given)."""
+    lines = [json.loads(x) for x in server.log_path.read_text().splitlines() if x.startswith("{")]
+    return {
+        x["pid"]
+        for x in lines
+        if x["logger"] == "clarify.access" and (route is None or x["route"] == route)
+    }
 
 
 def test_the_json_access_log_names_each_request_by_its_id_and_route(tmp_path):
@@ -90,3 +103,27 @@ def test_the_json_access_log_names_each_request_by_its_id_and_route(tmp_path):
     assert belief["level"] == "info" and belief["ms"] > 0 and sid in belief["message"]
     assert access[missing.headers["X-Request-ID"]]["status"] == 404
     assert access[created.headers["X-Request-ID"]]["status"] == 201
+
+
+def test_kill_9_of_the_supervisor_leaves_no_worker_and_no_model_behind(tmp_path):
+    server = ServerProcess(tmp_path / "k.db", model=True, env=FAKE, workers=2)
+    server.start(timeout=120)
+    assert server.proc is not None
+    children = _tree(server.proc.pid)[1:]
+    commands = [_cmdline(p) for p in children]
+    # two workers, the model process (and multiprocessing's resource tracker)
+    assert sum("dialogue.model.process" in c or "spawn_main" in c for c in commands) == 3
+    server.proc.kill()  # the supervisor alone, SIGKILL: none of its shutdown code runs
+    server.proc.wait(timeout=10)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(_alive(p) for p in children):
+        time.sleep(0.1)
+    assert [p for p in children if _alive(p)] == []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
