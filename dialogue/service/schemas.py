@@ -232,7 +232,12 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         (400, "the body could not be read"),
         (401, "missing or wrong API key"),
         (404, "unknown session or object"),
-        (409, "the request does not fit the session's state, or is still in flight"),
+        (
+            409,
+            "the request does not fit the session's state, or is still in flight; code "
+            "sequence_conflict (with Retry-After): other processes kept writing to the session, "
+            "nothing was applied, send it again",
+        ),
         (413, "request body too large"),
         (422, "invalid request"),
         (429, "rate limit exceeded (see Retry-After)"),
