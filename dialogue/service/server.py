@@ -17,6 +17,7 @@ in its environment, which `clarify serve` sets from its flags.
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
 import os
 import signal
 import threading
@@ -118,7 +119,10 @@ def worker_app() -> Any:
 def _exit_with_parent(every_s: float = 0.5) -> None:
     """A worker whose supervisor died (`kill -9` of `clarify serve`) shuts down instead of
     serving on alone: uvicorn's workers do not notice it themselves."""
-    parent = os.getppid()
+    # The supervisor that spawned this worker (it may have died before this worker got here,
+    # so not whatever os.getppid() says now).
+    spawner = multiprocessing.parent_process()
+    parent = spawner.pid if spawner is not None else os.getppid()
 
     def watch() -> None:
         while os.getppid() == parent:
