@@ -10,13 +10,15 @@
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from dialogue._errors import ModelError
 from dialogue.model.seam import Generation, cut_at_stop, validate_generate_args
 
-__all__ = ["FakeLanguageModel", "GenerateCall", "ScoreCall"]
+__all__ = ["ClassifyCall", "FakeLanguageModel", "GenerateCall", "ScoreCall"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,6 +26,13 @@ class ScoreCall:
     prefix: str
     prompt: str
     continuations: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class ClassifyCall:
+    prefix: str
+    segments: tuple[str, ...]
+    choices: tuple[tuple[str, ...], ...]
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,6 +50,9 @@ class GenerateCall:
 class FakeLanguageModel:
     """Scores by a table of preferred continuations, else minus the length in characters.
 
+    `classify` looks up segment + choice in the same table (else minus the choice's length) and
+    normalises each row over its choices.
+
     `generate` returns the `scripted` texts in turn (cycling), or echoes the prompt when none are
     given. Its "tokens" are characters: `max_new_tokens` cuts the text to that many, and each
     costs a log-probability of -1. Every call is recorded in `calls`.
@@ -57,12 +69,31 @@ class FakeLanguageModel:
         self._preferences = dict(preferences or {})
         self._scripted = itertools.cycle(tuple(scripted)) if scripted else None
         self._lock = threading.Lock()
-        self.calls: list[ScoreCall | GenerateCall] = []
+        self.calls: list[ScoreCall | ClassifyCall | GenerateCall] = []
 
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
         with self._lock:
             self.calls.append(ScoreCall(prefix, prompt, tuple(continuations)))
         return [self._preferences.get(c, -float(len(c))) for c in continuations]
+
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        if len(segments) != len(choices):
+            raise ModelError(f"{len(segments)} segments but {len(choices)} choice lists")
+        with self._lock:
+            self.calls.append(
+                ClassifyCall(prefix, tuple(segments), tuple(tuple(c) for c in choices))
+            )
+        rows: list[list[float]] = []
+        for segment, options in zip(segments, choices, strict=True):
+            if not options:
+                continue
+            raw = [self._preferences.get(segment + c, -float(len(c))) for c in options]
+            top = max(raw)
+            total = top + math.log(sum(math.exp(r - top) for r in raw))
+            rows.append([r - total for r in raw])
+        return rows
 
     def generate(
         self,

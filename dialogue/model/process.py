@@ -33,7 +33,7 @@ from dialogue.model.seam import Generation, LanguageModel
 
 logger = logging.getLogger(__name__)
 
-CALLS = frozenset({"score", "generate"})
+CALLS = frozenset({"score", "classify", "generate"})
 
 
 class ModelProcess:
@@ -76,6 +76,14 @@ class ModelProcess:
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
         result: list[float] = self._call("score", prefix, prompt, list(continuations))
         return result
+
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        rows: list[list[float]] = self._call(
+            "classify", prefix, list(segments), [list(c) for c in choices]
+        )
+        return rows
 
     def generate(
         self,
@@ -197,9 +205,9 @@ class ModelProcess:
 
 def _build(factory: str | None, threads: int, dtype: str) -> LanguageModel:
     if factory is None:
-        from dialogue.model.transformers_backend import load_model
+        from dialogue.model.transformers_backend import load_serving_model
 
-        return load_model(threads=threads, dtype=dtype)  # type: ignore[arg-type]
+        return load_serving_model(threads=threads, dtype=dtype)  # type: ignore[arg-type]
     module_name, _, attr = factory.partition(":")
     built: LanguageModel = getattr(importlib.import_module(module_name), attr)()
     return built

@@ -48,6 +48,17 @@ class LanguageModel(Protocol):
         """For each continuation, the sum of its tokens' log-probabilities given prefix + prompt."""
         ...
 
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        """Read prefix + all segments in one pass. After each segment whose `choices` are not
+        empty, the log-probabilities of those choices (one token each) as the next token,
+        normalised over them: one row per such segment, in order.
+
+        Each segment is tokenised on its own, so where a choice is read is fixed by the text.
+        """
+        ...
+
     def generate(
         self,
         prefix: str,

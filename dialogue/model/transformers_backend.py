@@ -23,7 +23,7 @@ import threading
 import time
 import warnings
 from collections import OrderedDict
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -36,6 +36,8 @@ if TYPE_CHECKING:
     import os
 
     import torch
+
+    from dialogue.model.paired import PairedModel
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +107,44 @@ class TransformersModel:
                 cache.batch_repeat_interleave(len(rows))
             cached_len = state.cached_len + len(shared) - 1
             return self._score_rows(cache, cached_len, rows, starts)
+
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        """One forward pass (batch 1) over the segments on the cached prefix, with the head only
+        at each marked segment's last token and only over its choices."""
+        import torch
+
+        with self._lock, torch.inference_mode():
+            state = self._prefix_state(prefix)
+            ids, marks = segment_ids(self.encode, segments, choices)
+            _within_budget(ids)
+            choice_ids = [self._single_tokens(c) for c in choices if c]
+            row = [*state.last_token, *ids]
+            if not marks:
+                return []
+            cache = self._fresh_cache(state)
+            if cache is None:
+                from transformers import DynamicCache
+
+                cache = DynamicCache()
+            out = self._model.model(input_ids=torch.tensor([row]), cache=cache)
+            offset = len(state.last_token)
+            hidden = out.last_hidden_state[0, [offset + m for m in marks]]
+            logits = self._model.lm_head(hidden).float()
+            rows: list[list[float]] = []
+            for logit, picked in zip(logits, choice_ids, strict=True):
+                rows.append([float(x) for x in torch.log_softmax(logit[picked], dim=-1)])
+            return rows
+
+    def _single_tokens(self, choices: Sequence[str]) -> list[int]:
+        picked: list[int] = []
+        for choice in choices:
+            ids = self.encode(choice)
+            if len(ids) != 1:
+                raise ModelError(f"a choice must be one token, {choice!r} is {len(ids)}")
+            picked.append(ids[0])
+        return picked
 
     def _score_rows(
         self, cache: Any, cached_len: int, rows: list[list[int]], starts: list[int]
@@ -306,6 +346,27 @@ class _Decoder:
         return [self._done[i] for i in range(len(self._tokens))]
 
 
+def segment_ids(
+    encode: Callable[[str], list[int]],
+    segments: Sequence[str],
+    choices: Sequence[Sequence[str]],
+) -> tuple[list[int], list[int]]:
+    """The ids of the segments (each tokenised alone) and the index of each marked segment's
+    last token: `classify` reads its choices there, and training puts its targets there."""
+    if len(segments) != len(choices):
+        raise ModelError(f"{len(segments)} segments but {len(choices)} choice lists")
+    ids: list[int] = []
+    marks: list[int] = []
+    for index, (segment, options) in enumerate(zip(segments, choices, strict=True)):
+        piece = encode(segment)
+        if not piece:
+            raise ModelError(f"segment {index} is empty: {segment!r}")
+        ids += piece
+        if options:
+            marks.append(len(ids) - 1)
+    return ids, marks
+
+
 def _common_prefix_len(a: Sequence[int], b: Sequence[int]) -> int:
     n = 0
     for x, y in zip(a, b, strict=False):
@@ -371,6 +432,31 @@ def load_model(
             merge_adapter(model.hf_model, Path(adapter))
             model.name += " + " + Path(adapter).name
         return model
+
+
+def load_serving_model(
+    *,
+    cache_dir: str | os.PathLike[str] | None = None,
+    threads: int = 2,
+    dtype: Dtype = "bfloat16",
+    adapter: str | os.PathLike[str] | None = None,
+) -> PairedModel:
+    """What the service runs: the base model for wording and a copy with the parser adapter
+    (`adapter`, the shipped one by default) merged for reading answers.
+
+    The copy is made from the loaded weights in memory, not loaded again from disk.
+    """
+    import copy
+
+    from dialogue.model.paired import PairedModel
+
+    directory = Path(adapter) if adapter is not None else parser_adapter_dir()
+    with _collector_paused():
+        base = _load(cache_dir, threads, dtype, False)
+        tuned = copy.deepcopy(base.hf_model)
+        merge_adapter(tuned, directory)
+        reader = TransformersModel(tuned, base.tokenizer, name=f"{base.name} + {directory.name}")
+        return PairedModel(base, reader)
 
 
 def parser_adapter_dir() -> Path:

@@ -2,22 +2,24 @@
 
 The prompt is short and plain (no few-shot turns): the object, the question and the answer
 (`prompts/parse_items.j2`), after a fixed one-line instruction (`prompts/parse_item_prefix.j2`)
-that the model caches. Each check (`prompts/parse_item.j2`) is a continuation of that prompt
-ending in " yes" or " no" (" unsure" too for a yes/no question), so one `LanguageModel.score`
-call scores every check of an answer over the shared prompt. A check's two continuations differ
-only in their last token, so the difference of their scores is the log-odds of that token.
+that the model caches. The checks follow it as short lines (`prompts/parse_item.j2`), one per
+feature or location plus a clarity check, and the model's reply to each is read at the check's
+last token as a choice between " yes" and " no" (" unsure" too for a yes/no question). The
+replies never enter the text, so a check sees the ones before it but not their answers, and one
+`LanguageModel.classify` pass reads every check of an answer: the cost is one forward pass
+over about a hundred tokens, whatever the number of features.
 
 From the checks to the closed set (exact, no tuning):
 
 - `c` = P(the answer answers the question), from the clarity check; P(unclear) = 1 - c.
 - features: each offered feature f is said to matter with probability p_f, independently, so a
   subset S has P(S) = c * prod_{f in S} p_f * prod_{f not in S} (1 - p_f). These sum to c.
-- confirm: P(v) = c * softmax(score(yes), score(no), score(unsure))[v].
+- confirm: P(v) = c * q_v, with q the confirm check's distribution over yes, no and unsure.
 - location: each location l is picked with probability p_l, independently, conditioned on exactly
   one being picked: P(l) = c * odds_l / sum_m odds_m, with odds_l = p_l / (1 - p_l).
 
 Working with any number of features and any names, it has no bias against long labels (every
-check ends in one token).
+reply is one token).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ CONFIRM_REPLIES = (YES, NO, UNSURE)
 
 @dataclass(frozen=True, slots=True)
 class Check:
-    """One check of an answer: its text (a continuation of the prompt) and the replies allowed."""
+    """One check of an answer: its line (a segment after the prompt) and the replies allowed."""
 
     kind: str  # "clear", "feature", "confirm" or "location"
     subject: str  # the feature name or location id; "" for clear/confirm
@@ -70,7 +72,7 @@ def item_prefix() -> str:
 
 
 def item_prompt(answer: str, asked: Asked, context: ParseContext) -> str:
-    """The per-answer part: object, question and answer."""
+    """The per-answer part: object, question and answer (the checks' lines follow it)."""
     return render(
         "parse_items.j2",
         kind=asked.kind,
@@ -82,12 +84,12 @@ def item_prompt(answer: str, asked: Asked, context: ParseContext) -> str:
         if isinstance(asked, AskLocation)
         else [],
         answer=_clean(answer),
-    )
+    ).rstrip("\n")
 
 
 @cache
 def _check_text(item: str, label: str) -> str:
-    return render("parse_item.j2", item=item, label=label).rstrip("\n")
+    return "\n" + render("parse_item.j2", item=item, label=label).strip()
 
 
 def checks(asked: Asked) -> tuple[Check, ...]:
@@ -108,21 +110,27 @@ def checks(asked: Asked) -> tuple[Check, ...]:
 def check_log_probs(
     model: LanguageModel, answer: str, asked: Asked, context: ParseContext
 ) -> list[list[float]]:
-    """For each check, the normalised log-probabilities of its replies (one `score` call)."""
+    """For each check, the normalised log-probabilities of its replies (one `classify` call)."""
+    segments, choices = check_segments(answer, asked, context)
+    rows = model.classify(item_prefix(), segments, choices)
+    replies = [c for c in choices if c]
+    if len(rows) != len(replies) or any(
+        len(row) != len(r) or not all(math.isfinite(x) for x in row)
+        for row, r in zip(rows, replies, strict=False)
+    ):
+        raise ParseError(f"the model returned {len(rows)} rows for {len(replies)} checks")
+    return [list(row) for row in rows]
+
+
+def check_segments(
+    answer: str, asked: Asked, context: ParseContext
+) -> tuple[list[str], list[tuple[str, ...]]]:
+    """The text after the prefix as `classify` segments: the prompt, then one line per check,
+    with the replies to read after each line (none after the prompt)."""
     items = checks(asked)
-    continuations = [c.text + r for c in items for r in c.replies]
-    scores = model.score(item_prefix(), item_prompt(answer, asked, context), continuations)
-    if len(scores) != len(continuations) or not all(math.isfinite(s) for s in scores):
-        raise ParseError(f"the model returned {len(scores)} scores for {len(continuations)} checks")
-    out: list[list[float]] = []
-    i = 0
-    for c in items:
-        row = scores[i : i + len(c.replies)]
-        i += len(c.replies)
-        top = max(row)
-        total = top + math.log(sum(math.exp(s - top) for s in row))
-        out.append([s - total for s in row])
-    return out
+    segments = [item_prompt(answer, asked, context), *(c.text for c in items)]
+    choices: list[tuple[str, ...]] = [(), *(c.replies for c in items)]
+    return segments, choices
 
 
 def distribution(asked: Asked, replies: Sequence[Sequence[float]]) -> list[float]:

@@ -1,14 +1,16 @@
 """Fine-tune SmolLM2-135M-Instruct with LoRA (peft) on the corpus, as per-check yes/no replies.
 
-    clarify train-adapter --rows 2400 --steps 400 --batch 16 --seed 0 \
+    clarify train-adapter --rows 4800 --steps 300 --batch 16 --lr 4e-4 --seed 0 --threads 1 \
         --work-dir runs/adapter --out dialogue/adapters/parser-lora
 
-Each training example is prefix + prompt + one check (`dialogue.parsing._items`), tokenised the
-way `TransformersModel.score` tokenises them, and the loss is the cross-entropy of the reply
-token (" yes", " no" or " unsure") only. The base weights are loaded as the server loads them
-(the float32 conversion of the same GGUF file); the LoRA weights train in float32 under bfloat16
-autocast. Runs are seeded and checkpointed every `--checkpoint-every` steps in the work dir; a
-run killed midway resumes from its last checkpoint when started again with the same arguments.
+Each training example is one answer: prefix + prompt + all its check lines
+(`dialogue.parsing._items`), tokenised the way `TransformersModel.classify` tokenises them, and
+the loss is the cross-entropy of each check's reply (" yes", " no" or " unsure") at the check's
+last token, over that check's replies only: exactly the distribution the parser reads. The
+base weights are loaded as the server loads them (the float32 conversion of the same GGUF file);
+the LoRA weights train in float32 under bfloat16 autocast. Runs are seeded and checkpointed
+every `--checkpoint-every` steps in the work dir; a run killed midway resumes from its last
+checkpoint when started again with the same arguments.
 
 The output folder holds `adapter.safetensors` (the LoRA A/B matrices, bfloat16) and
 `manifest.json` (base weights and corpus sha256, seed, steps, hyperparameters, loss curve,
@@ -23,13 +25,14 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
-from dialogue.parsing._items import check_targets, item_prefix, item_prompt
+from dialogue.parsing._items import check_segments, check_targets, checks, item_prefix
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
 
 TARGET_MODULES = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
@@ -57,16 +60,37 @@ def row_inputs(row: dict[str, Any]) -> tuple[Asked, ParseContext]:
     return asked, context
 
 
-def examples(rows: list[dict[str, Any]], encode: Any) -> list[tuple[list[int], int]]:
-    """(input ids, target id) per check: the target is the reply's single token."""
+@dataclass(frozen=True, slots=True)
+class Example:
+    """One answer's input ids and, per trained check, (position, reply ids, index of the target)."""
+
+    ids: tuple[int, ...]
+    marks: tuple[tuple[int, tuple[int, ...], int], ...]
+
+
+def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
+    """One example per answer. An unclear answer trains only its clarity check
+    (`check_targets`); every check line is in its input all the same, as at parse time."""
+    from dialogue.model.transformers_backend import segment_ids
+
     prefix_ids = encode(item_prefix())
-    out: list[tuple[list[int], int]] = []
+    reply_ids: dict[str, int] = {}
+    out: list[Example] = []
     for row in rows:
         asked, context = row_inputs(row)
-        prompt = item_prompt(row["answer"], asked, context)
-        for check, reply in check_targets(asked, row["expected"]):
-            ids = encode(prompt + check.text + reply)
-            out.append((prefix_ids + ids[:-1], ids[-1]))
+        segments, choices = check_segments(row["answer"], asked, context)
+        ids, marks = segment_ids(encode, segments, choices)
+        targets = dict(check_targets(asked, row["expected"]))
+        trained = []
+        for check, mark in zip(checks(asked), marks, strict=True):
+            if check not in targets:
+                continue
+            for r in check.replies:
+                if r not in reply_ids:
+                    (reply_ids[r],) = encode(r)
+            options = tuple(reply_ids[r] for r in check.replies)
+            trained.append((len(prefix_ids) + mark, options, check.replies.index(targets[check])))
+        out.append(Example(tuple(prefix_ids + ids), tuple(trained)))
     return out
 
 
@@ -78,24 +102,33 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _batch_loss(model: Any, batch: list[tuple[list[int], int]], pad_id: int) -> Any:
+def _batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
     import torch
 
-    width = max(len(ids) for ids, _ in batch)
+    width = max(len(ex.ids) for ex in batch)
     input_ids = torch.full((len(batch), width), pad_id, dtype=torch.long)
     mask = torch.zeros((len(batch), width), dtype=torch.long)
-    for b, (ids, _) in enumerate(batch):
-        input_ids[b, : len(ids)] = torch.tensor(ids)
-        mask[b, : len(ids)] = 1
-    last = torch.tensor([len(ids) - 1 for ids, _ in batch])
-    targets = torch.tensor([t for _, t in batch])
+    rows, positions = [], []
+    for b, ex in enumerate(batch):
+        input_ids[b, : len(ex.ids)] = torch.tensor(ex.ids)
+        mask[b, : len(ex.ids)] = 1
+        for position, _, _ in ex.marks:
+            rows.append(b)
+            positions.append(position)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         hidden = model.base_model.model.model(
             input_ids=input_ids, attention_mask=mask, use_cache=False
         )
-        picked = hidden.last_hidden_state[torch.arange(len(batch)), last]
+        picked = hidden.last_hidden_state[torch.tensor(rows), torch.tensor(positions)]
         logits = model.base_model.model.lm_head(picked).float()
-    return torch.nn.functional.cross_entropy(logits, targets)
+    losses = []
+    i = 0
+    for ex in batch:
+        for _, options, target in ex.marks:
+            row = torch.log_softmax(logits[i, list(options)], dim=-1)
+            losses.append(-row[target])
+            i += 1
+    return torch.stack(losses).mean()
 
 
 def load_base(threads: int) -> tuple[Any, Any, str]:
@@ -185,7 +218,10 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
     pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
     running: list[float] = []
     tick = time.perf_counter()
-    while step < args.steps:
+    # The schedule is planned over --steps; --stop-after ends the run earlier, at a step that a
+    # checkpoint may already hold (so a run can be cut short without training again).
+    stop = args.steps if args.stop_after is None else min(args.stop_after, args.steps)
+    while step < stop:
         at = (step * args.batch) % len(data)
         idx = [int(order[(at + i) % len(data)]) for i in range(args.batch)]
         loss = _batch_loss(model, [data[i] for i in idx], pad_id)
@@ -196,7 +232,7 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
         scheduler.step()
         step += 1
         running.append(float(loss.detach()))
-        if step % args.log_every == 0 or step == args.steps:
+        if step % args.log_every == 0 or step == stop:
             mean = sum(running) / len(running)
             curve.append([step, round(mean, 4)])
             rate = args.log_every / (time.perf_counter() - tick)
@@ -225,8 +261,10 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
         "corpus_sha256": corpus_hash(rows),
         "corpus_rows": len(rows),
         "examples": len(data),
+        "checks": sum(len(ex.marks) for ex in data),
         "seed": args.seed,
-        "steps": args.steps,
+        "steps": step,
+        "schedule_steps": args.steps,
         "hyperparameters": {
             "rank": args.rank,
             "alpha": args.alpha,
@@ -234,7 +272,7 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
             "lr": args.lr,
             "batch": args.batch,
             "target_modules": list(TARGET_MODULES),
-            "schedule": "linear warmup 5%, cosine to 10%",
+            "schedule": f"linear warmup 5%, cosine to 10% over {args.steps} steps",
             "dtype": "float32 weights, bfloat16 autocast",
         },
         "loss_curve": curve,
@@ -278,7 +316,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
     and record it in its manifest."""
     from dialogue.model.transformers_backend import load_model
 
-    model = load_model(threads=threads, dtype="float32", adapter=out)
+    model = load_model(threads=threads, dtype="bfloat16", adapter=out)
     rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
     manifest["dev_score"] = dev_score(model, rows)
@@ -287,7 +325,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
         "seed": seed + 1000,
         "concepts": "held out (corpus.is_dev_concept)",
         "sha256": corpus_hash(rows),
-        "reader": "ModelParser lm-only, float32",
+        "reader": "ModelParser lm-only, bfloat16",
     }
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest
@@ -295,14 +333,20 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
 
 def build_arg_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="clarify train-adapter", description=__doc__)
-    ap.add_argument("--rows", type=int, default=2400, help="corpus answers to draw")
-    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--rows", type=int, default=4800, help="corpus answers to draw")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument(
+        "--stop-after",
+        type=int,
+        default=None,
+        help="end the run at this step (the schedule stays planned over --steps)",
+    )
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--rank", type=int, default=16)
     ap.add_argument("--alpha", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--lr", type=float, default=4e-4)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--log-every", type=int, default=10)
     ap.add_argument("--checkpoint-every", type=int, default=25)
     ap.add_argument("--keep-checkpoint", action="store_true")

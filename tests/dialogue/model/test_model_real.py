@@ -6,6 +6,7 @@ The conversion cache is the real one (weights.cache_root(): $CLARIFY_CACHE_DIR o
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 from typing import Any
@@ -92,6 +93,57 @@ def test_cached_batched_scores_equal_uncached_ones(fp32, prefix, prompt, continu
     again = fp32.score(prefix, prompt, continuations)  # the prefix is cached by now
     assert first == pytest.approx(expected, abs=1e-4)
     assert again == pytest.approx(expected, abs=1e-4)
+
+
+CLASSIFY_CASES = [
+    # (prefix, segments, choices): the answer read after each marked segment; an empty prefix.
+    (
+        "Answer each question with yes or no.\n",
+        ["Paris is in France.", "\nIs that true?", "\nIs Paris in Spain?"],
+        [(), (" yes", " no"), (" yes", " no")],
+    ),
+    (
+        "",
+        ["The sky is", " blue", "\nTrue, false or unsure?"],
+        [(), (), (" true", " false", " unsure")],
+    ),
+]
+
+
+def reference_classify(model: TransformersModel, prefix, segments, choices) -> list[list[float]]:
+    """Brute force: the whole text uncached, the full head, then the choices renormalised."""
+    import torch
+
+    ids = model.encode(prefix)
+    rows = []
+    for segment, options in zip(segments, choices, strict=True):
+        ids += model.encode(segment)
+        if options:
+            with torch.inference_mode():
+                logits = model.hf_model(input_ids=torch.tensor([ids])).logits[0, -1].float()
+            picked = torch.tensor([model.encode(c)[0] for c in options])
+            rows.append(torch.log_softmax(logits[picked], dim=-1).tolist())
+    return rows
+
+
+@pytest.mark.parametrize(("prefix", "segments", "choices"), CLASSIFY_CASES)
+def test_classify_reads_each_mark_as_a_full_uncached_pass_does(fp32, prefix, segments, choices):
+    expected = reference_classify(fp32, prefix, segments, choices)
+    for _ in range(2):  # the second call runs on the cached prefix
+        got = fp32.classify(prefix, segments, choices)
+        assert len(got) == len(expected)
+        for row, want in zip(got, expected, strict=True):
+            assert row == pytest.approx(want, abs=1e-4)
+            assert sum(math.exp(x) for x in row) == pytest.approx(1.0)
+
+
+def test_classify_refuses_a_choice_of_several_tokens_and_mismatched_lists(default):
+    with pytest.raises(ModelError, match="one token"):
+        default.classify("", ["Is it?"], [(" yes", " absolutely not")])
+    with pytest.raises(ModelError, match="2 segments but 1 choice lists"):
+        default.classify("", ["a", "b"], [()])
+    with pytest.raises(ModelError, match="segment 1 is empty"):
+        default.classify("", ["a", ""], [(), (" yes", " no")])
 
 
 def test_reusing_a_prefix_does_not_mutate_its_cache(fp32):
@@ -255,6 +307,10 @@ def test_the_model_in_its_own_process_answers_as_in_this_one(default):
             assert process.score(prefix, prompt, continuations) == pytest.approx(
                 default.score(prefix, prompt, continuations), abs=1e-6
             )
+        for prefix, segments, choices in CLASSIFY_CASES:
+            assert process.classify(prefix, segments, choices) == [
+                pytest.approx(row, abs=1e-6) for row in default.classify(prefix, segments, choices)
+            ]
         kwargs = {"max_new_tokens": 8, "time_budget_s": 30.0, "num_samples": 2, "seed": 5}
         ours = default.generate(PREFIX, QUESTION, **kwargs)
         theirs = process.generate(PREFIX, QUESTION, **kwargs)

@@ -68,8 +68,58 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     assert hashlib.sha256(data).hexdigest() == manifest["adapter_sha256"]
     model = load_model(dtype="float32", adapter=out)
     assert model.name.endswith("+ lora")
-    scores = model.score("Check:", " yes or no?", [" yes", " no"])
-    assert all(np.isfinite(scores))
+    (row,) = model.classify("Check:", [" is it?"], [(" yes", " no")])
+    assert np.isclose(sum(np.exp(row)), 1.0)
+
+
+def test_training_marks_sit_on_each_check_lines_last_token() -> None:
+    """The loss is read where `classify` reads: the last token of each trained check's line."""
+    from transformers import PreTrainedTokenizerFast
+
+    from dialogue.model.weights import ensure_converted
+    from dialogue.parsing.training.adapter import examples
+
+    tokenizer = PreTrainedTokenizerFast.from_pretrained(ensure_converted(None))
+
+    def encode(text: str) -> list[int]:
+        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    rows = generate_corpus(40, np.random.default_rng(3))
+    for row, ex in zip(rows, examples(rows, encode), strict=True):
+        assert ex.marks, row
+        for position, options, target in ex.marks:
+            assert tokenizer.decode([ex.ids[position]]).endswith("?")
+            assert 0 <= target < len(options) and len(options) in (2, 3)
+        if row["expected"].get("unclear"):
+            assert len(ex.marks) == 1  # only the clarity check is trained
+        text = tokenizer.decode(list(ex.ids))
+        assert text.endswith("?") and row["answer"].split()[0] in text
+
+
+def test_a_few_steps_on_one_batch_fit_it() -> None:
+    """The marks' loss trains the replies: a few steps on four answers bring their loss down."""
+    import torch
+    from peft import LoraConfig, get_peft_model
+
+    from dialogue.parsing.training.adapter import TARGET_MODULES, _batch_loss, examples, load_base
+
+    base, tokenizer, _ = load_base(1)
+
+    def encode(text: str) -> list[int]:
+        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    batch = examples(generate_corpus(4, np.random.default_rng(11)), encode)
+    config = LoraConfig(r=4, lora_alpha=8, target_modules=list(TARGET_MODULES))
+    model = get_peft_model(base, config)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.AdamW(params, lr=2e-3)
+    first = float(_batch_loss(model, batch, 0).detach())
+    for _ in range(6):
+        loss = _batch_loss(model, batch, 0)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert float(_batch_loss(model, batch, 0).detach()) < 0.5 * first
 
 
 def test_the_model_parsers_calibration_was_fit_for_the_committed_adapter() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from dialogue.model.fake import FakeLanguageModel, ScoreCall
+from dialogue.model.fake import ClassifyCall, FakeLanguageModel
 from dialogue.parsing import (
     AskConfirm,
     AskFeatures,
@@ -40,10 +40,11 @@ def test_golden_render_item_templates() -> None:
     assert prefix.startswith("Read what a person answered")
     assert_golden("prompts/parse_item_prefix.txt", prefix)
     prompts = "".join(
-        f"[{kind}]\n" + item_prompt("the colour, mostly", asked, CUP)
+        f"[{kind}]\n" + item_prompt("the colour, mostly", asked, CUP) + "\n"
         for kind, asked in ASKED.items()
     )
     assert prompts.count('Answer: "the colour, mostly"\n') == 3
+    assert not item_prompt("x", FEATURES, CUP).endswith("\n")  # each check line opens with one
     assert_golden("prompts/parse_items.txt", prompts)
     texts = "".join(
         f"[{kind}]\n" + "".join(c.text + "|".join(c.replies) + "\n" for c in checks(asked))
@@ -104,13 +105,16 @@ def _preferring(asked: object, answer: str, replies: dict[str, str]) -> FakeLang
     return FakeLanguageModel(preferences=prefs)
 
 
-def test_model_parser_scores_every_check_in_one_call() -> None:
+def test_model_parser_reads_every_check_in_one_call() -> None:
     model = _preferring(FEATURES, "x", {"clear": " yes", "material": " yes"})
     parsed = ModelParser(model, mode="lm-only").parse("whatever it is", FEATURES, CUP)
     assert parsed.value == ("material",)
-    calls = [c for c in model.calls if isinstance(c, ScoreCall)]
-    assert len(calls) == 1 and len(calls[0].continuations) == 8
-    assert calls[0].prefix == item_prefix()
+    calls = [c for c in model.calls if isinstance(c, ClassifyCall)]
+    assert len(calls) == 1 and calls[0].prefix == item_prefix()
+    # the prompt, then one line per check, each read as yes or no
+    assert calls[0].segments[0] == item_prompt("whatever it is", FEATURES, CUP)
+    assert calls[0].choices == ((),) + ((" yes", " no"),) * 4
+    assert all(s.startswith("\n") for s in calls[0].segments[1:])
 
 
 def test_model_parser_reads_what_the_model_reads_when_grounding_has_nothing() -> None:

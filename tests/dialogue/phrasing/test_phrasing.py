@@ -862,6 +862,11 @@ class ScoredStub:
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
         raise NotImplementedError
 
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        raise NotImplementedError
+
     def generate(
         self,
         prefix: str,
