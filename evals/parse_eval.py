@@ -26,7 +26,7 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from dialogue.parsing import (
     AnswerParser,
@@ -35,13 +35,19 @@ from dialogue.parsing import (
     GroundedParser,
     ParsedAnswer,
     expected_label,
+    ground,
 )
 from dialogue.parsing.cases import EvalCase, EvalCaseError, load_cases
 
 PARSERS = ("lm", "lm-only", "few-shot", "few-shot-only", "grounded", "substring", "zero-shot")
 
 
-def make_parser(name: str, threads: int = 2) -> AnswerParser:
+def make_parser(
+    name: str,
+    threads: int = 2,
+    dtype: Literal["bfloat16", "float32"] = "bfloat16",
+    adapter: Path | None = None,
+) -> AnswerParser:
     if name == "grounded":
         return GroundedParser()
     if name == "substring":
@@ -53,9 +59,9 @@ def make_parser(name: str, threads: int = 2) -> AnswerParser:
     if name in ("lm", "lm-only"):
         from dialogue.parsing import ModelParser
 
-        tuned = load_model(threads=threads, dtype="float32", adapter=parser_adapter_dir())
+        tuned = load_model(threads=threads, dtype=dtype, adapter=adapter or parser_adapter_dir())
         return ModelParser(tuned, mode="combined" if name == "lm" else "lm-only")
-    model = load_model(threads=threads, dtype="float32")
+    model = load_model(threads=threads, dtype=dtype)
     if name == "zero-shot":
         from evals.baselines import ZeroShotParser
 
@@ -99,6 +105,16 @@ def _prob_of(parsed: ParsedAnswer, expected: dict[str, Any]) -> float:
     return parsed.probability(value)
 
 
+def _consults_model(parser: AnswerParser, case: EvalCase) -> bool:
+    """Whether `parser` asked its model about this case (the parsers that have one say when)."""
+    needs_model = getattr(parser, "needs_model", None)
+    if needs_model is None:
+        return False
+    if getattr(parser, "mode", "combined") == "lm-only":
+        return True
+    return bool(needs_model(ground(case.answer, case.asked, case.context)))
+
+
 def evaluate(
     cases: Sequence[EvalCase], parser: AnswerParser, progress: bool = True
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -106,6 +122,7 @@ def evaluate(
     from tqdm import tqdm
 
     latencies: list[float] = []
+    model_latencies: list[float] = []  # of the parses that consulted the model
     correct: Counter[str] = Counter()
     totals: Counter[str] = Counter()
     confusion: dict[str, Counter[str]] = defaultdict(Counter)
@@ -118,6 +135,8 @@ def evaluate(
         start = time.perf_counter()
         parsed = parser.parse(case.answer, case.asked, case.context)
         latencies.append((time.perf_counter() - start) * 1000)
+        if _consults_model(parser, case):
+            model_latencies.append(latencies[-1])
         predicted = expected_label(parsed.kind, parsed.value)
         ok = predicted == case.expected
         log_probs.append(math.log(_prob_of(parsed, case.expected)))
@@ -192,6 +211,11 @@ def evaluate(
             "p95": round(_percentile(latencies, 0.95), 2),
             "mean": round(sum(latencies) / len(latencies), 2),
         },
+        "latency_model_ms": {
+            "n": len(model_latencies),
+            "p50": round(_percentile(model_latencies, 0.5), 2) if model_latencies else None,
+            "p95": round(_percentile(model_latencies, 0.95), 2) if model_latencies else None,
+        },
         "mean_log_prob_expected": round(sum(log_probs) / len(log_probs), 4),
     }
     if grounded is not None:
@@ -254,6 +278,18 @@ def build_arg_parser() -> argparse.ArgumentParser:
         help="evaluate an evenly spaced subsample of this many cases",
     )
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--dtype",
+        choices=("bfloat16", "float32"),
+        default="bfloat16",
+        help="the model's weights (the service runs bfloat16)",
+    )
+    ap.add_argument(
+        "--adapter",
+        type=Path,
+        default=None,
+        help="the parser adapter's folder for --parser lm|lm-only (default: the shipped one)",
+    )
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -272,7 +308,11 @@ def main(argv: list[str] | None = None, parser: AnswerParser | None = None) -> i
     if args.sample is not None and 0 < args.sample < len(cases):
         step = len(cases) / args.sample
         cases = [cases[int(i * step)] for i in range(args.sample)]
-    chosen = parser if parser is not None else make_parser(args.parser, args.threads)
+    chosen = (
+        parser
+        if parser is not None
+        else make_parser(args.parser, args.threads, args.dtype, args.adapter)
+    )
     report, errors = evaluate(cases, chosen, progress=not args.no_progress)
     report["dataset"] = str(args.dataset)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -291,6 +331,11 @@ def main(argv: list[str] | None = None, parser: AnswerParser | None = None) -> i
         f"({', '.join(f'{k} {v:.1%}' for k, v in report['accuracy_by_kind'].items())}); "
         f"latency p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms; report in {args.out}"
     )
+    if report["latency_model_ms"]["n"]:
+        ml = report["latency_model_ms"]
+        print(
+            f"  the {ml['n']} parses that asked the model: p50 {ml['p50']} ms, p95 {ml['p95']} ms"
+        )
     if args.fail_under is not None and report["accuracy"] < args.fail_under:
         print(
             f"accuracy {report['accuracy']:.4f} is below --fail-under {args.fail_under}",

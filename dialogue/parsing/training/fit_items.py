@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     adapter = args.adapter or parser_adapter_dir()
-    model = load_model(threads=args.threads, dtype="float32", adapter=adapter)
+    model = load_model(threads=args.threads, dtype="bfloat16", adapter=adapter)
     parser = ModelParser(model)
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)
     rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
