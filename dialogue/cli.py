@@ -122,10 +122,10 @@ def _chat(args: argparse.Namespace) -> int:
     if args.no_model:
         language = Language(None)
     else:
-        from dialogue.model.transformers_backend import load_model
+        from dialogue.model.transformers_backend import load_serving_model
 
         print("loading the language model...", flush=True)
-        language = Language(load_model())
+        language = Language(load_serving_model())
     settings = SessionSettings(policy=args.policy, cost=args.cost)
     first = creation_event(domain, settings)
     session = Session.replay(uuid.uuid4().hex, [first])

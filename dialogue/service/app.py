@@ -53,9 +53,9 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
                 process.wait_ready()
                 model = process
             else:
-                from dialogue.model.transformers_backend import load_model
+                from dialogue.model.transformers_backend import load_serving_model
 
-                model = load_model(threads=settings.model_threads)
+                model = load_serving_model(threads=settings.model_threads)
             language = Language(
                 model,
                 phrase_with_model=settings.phrase_with_model,

@@ -12,7 +12,7 @@ from dialogue.model.seam import LanguageModel
 from dialogue.parsing import (
     Asked,
     GroundedParser,
-    LMParser,
+    ModelParser,
     ParseContext,
     ParsedAnswer,
 )
@@ -40,8 +40,10 @@ class Language:
         # A robot should not wait long for the wording of a question: past this, the template.
         self.phrase_wait_s = phrase_wait_s
         self.phrase_with_model = phrase_with_model and model is not None
-        self._parser: LMParser | GroundedParser = (
-            LMParser(model) if model is not None else GroundedParser()
+        # The model reads every answer that grounding does not decide alone (`ModelParser`):
+        # with the service's `PairedModel`, through the parser adapter's copy of the weights.
+        self._parser: ModelParser | GroundedParser = (
+            ModelParser(model) if model is not None else GroundedParser()
         )
 
     @property

@@ -27,11 +27,15 @@ SLEEPY = "tests.dialogue.model.test_model_process:SleepyModel"
 
 
 class SleepyModel(FakeLanguageModel):
-    """Answers `score` only after 30 s: stands for a model that hangs."""
+    """Answers `score` and `classify` only after 30 s: stands for a model that hangs."""
 
     def score(self, prefix, prompt, continuations):  # type: ignore[no-untyped-def]
         time.sleep(30)
         return super().score(prefix, prompt, continuations)
+
+    def classify(self, prefix, segments, choices):  # type: ignore[no-untyped-def]
+        time.sleep(30)
+        return super().classify(prefix, segments, choices)
 
 
 def _gone(pid: int, within_s: float) -> bool:
@@ -170,8 +174,10 @@ def test_the_service_answers_503_while_a_hung_model_is_replaced(tmp_path):
         with TestClient(app, base_url="http://127.0.0.1") as client:
             created = client.post("/v1/sessions", json={"domain": "dishwasher"})
             sid = created.json()["session"]["id"]
-            # No grounded evidence in the text, so the parser asks the (hung) model.
-            r = client.post(f"/v1/sessions/{sid}/messages", json={"text": "qwzx blorp"})
+            # Plain words grounding cannot decide alone, so the parser asks the (hung) model.
+            r = client.post(
+                f"/v1/sessions/{sid}/messages", json={"text": "hmm, whatever seems best to you"}
+            )
             assert r.status_code == 503
             assert r.headers["Retry-After"] == "5"
             assert "restarting" in r.json()["detail"]

@@ -120,11 +120,18 @@ class HeldModel(FakeLanguageModel):
         self.entered = threading.Event()
         self.release = threading.Event()
 
-    def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
+    def _hold(self) -> None:
         self.entered.set()
         if not self.release.wait(timeout=30):
             raise TimeoutError("never released")
+
+    def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
+        self._hold()
         return super().score(prefix, prompt, continuations)
+
+    def classify(self, prefix: str, segments: Any, choices: Any) -> list[list[float]]:
+        self._hold()
+        return super().classify(prefix, segments, choices)
 
 
 def test_one_key_cannot_take_every_slot(tmp_path):
@@ -137,7 +144,9 @@ def test_one_key_cannot_take_every_slot(tmp_path):
         make = {"domain": "dishwasher", "policy": {"name": "never"}}
         sid = (await client.post("/v1/sessions", json=make, headers=alice)).json()["session"]["id"]
         held = asyncio.create_task(
-            client.post(f"/v1/sessions/{sid}/messages", json={"text": "qwzx"}, headers=alice)
+            client.post(
+                f"/v1/sessions/{sid}/messages", json={"text": "whatever you think"}, headers=alice
+            )
         )
         for _ in range(3000):
             if model.entered.is_set():

@@ -18,7 +18,7 @@ from dialogue.service.app import create_app
 from dialogue.service.settings import Settings
 from dialogue.sessions.language import Language
 
-GARBLE = "qwzx blorp"  # no grounded evidence, so the parser must ask the model
+UNDECIDED = "hmm, whatever seems best to you"  # grounding cannot decide it: the model is asked
 
 
 class HeldModel(FakeLanguageModel):
@@ -37,6 +37,10 @@ class HeldModel(FakeLanguageModel):
     def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
         self._hold()
         return super().score(prefix, prompt, continuations)
+
+    def classify(self, prefix: str, segments: Any, choices: Any) -> list[list[float]]:
+        self._hold()
+        return super().classify(prefix, segments, choices)
 
     def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
         self._hold()
@@ -76,7 +80,7 @@ def test_free_text_past_the_queue_is_503_while_structured_turns_go_on(tmp_path):
     async def body(client: httpx.AsyncClient) -> None:
         held, other, robot = [await _new_session(client) for _ in range(3)]
         first = asyncio.create_task(
-            client.post(f"/v1/sessions/{held}/messages", json={"text": GARBLE})
+            client.post(f"/v1/sessions/{held}/messages", json={"text": UNDECIDED})
         )
         await _until(model.entered)
         r = await client.post(f"/v1/sessions/{other}/messages", json={"text": "yes"})
@@ -107,7 +111,7 @@ def test_past_max_in_flight_is_503_with_retry_after_and_health_answers(tmp_path)
     async def body(client: httpx.AsyncClient) -> None:
         sid = await _new_session(client)
         first = asyncio.create_task(
-            client.post(f"/v1/sessions/{sid}/messages", json={"text": GARBLE})
+            client.post(f"/v1/sessions/{sid}/messages", json={"text": UNDECIDED})
         )
         await _until(model.entered)
         r = await client.get("/v1/domains")
