@@ -155,7 +155,7 @@ def test_the_shipped_lexicon_has_no_duplicate_or_conflicting_entries() -> None:
         ("features", "all", ("none of them",), "reads as both 'none' and 'all'"),
         # a feature name the parser can never look up, or one that names another concept
         ("concepts.colour", "features", ("colours",), "'colours' is never matched"),
-        ("concepts.colour", "features", ("taste",), "'taste' means 'colour' but names 'flavour'"),
+        ("concepts.colour", "features", ("weave",), "'weave' means 'colour' but names 'fabric'"),
     ],
 )
 def test_the_conflict_check_finds_each_kind_of_conflict(
