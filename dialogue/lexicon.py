@@ -82,6 +82,7 @@ class Lexicon:
     stopwords: frozenset[str]
     # phrasing questions
     container_words: frozenset[str]
+    place_prepositions: frozenset[str]
     noun_features: frozenset[str]
     feature_display: Mapping[str, str]
     feature_words: Mapping[str, Phrases]
@@ -110,7 +111,13 @@ _SHAPE: dict[str, tuple[str, ...]] = {
     "spatial": ("opposites", "words", "ordinals"),
     "unreadable": ("injection_strong", "injection_cues"),
     "words": ("common", "ambiguous_values", "stopwords"),
-    "phrasing": ("container_words", "noun_features", "feature_display", "feature_words"),
+    "phrasing": (
+        "container_words",
+        "place_prepositions",
+        "noun_features",
+        "feature_display",
+        "feature_words",
+    ),
     "overlaps": ("concepts", "values", "feature_words"),
 }
 _CONCEPT_KEYS = ("names", "cues", "features")
@@ -285,6 +292,7 @@ def load_lexicon(text: str | None = None, source: str = LEXICON_FILE) -> Lexicon
         ambiguous_value_words=words("words", "ambiguous_values"),
         stopwords=words("words", "stopwords"),
         container_words=words("phrasing", "container_words"),
+        place_prepositions=words("phrasing", "place_prepositions"),
         noun_features=words("phrasing", "noun_features"),
         feature_display=MappingProxyType(dict(display)),
         feature_words=feature_words,

@@ -20,8 +20,13 @@ class Feature:
 
 @dataclass(frozen=True, slots=True)
 class Location:
+    """A place: its id (what answers and trees name), its label (what is shown), and the phrase
+    that says an object is there ("in the whites basket"); an empty phrase means the domain file
+    gave none and the wording picks one from the label."""
+
     id: str
     label: str
+    in_phrase: str = ""
 
 
 @dataclass(frozen=True, slots=True)

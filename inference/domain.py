@@ -220,10 +220,23 @@ def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
     for i, item in enumerate(raw):
         path = f"locations[{i}]"
         entry = _mapping(item, source, path)
-        _only_keys(entry, {"id", "label"}, source, path)
+        _only_keys(entry, {"id", "label", "in"}, source, path)
         loc_id = _string(entry.get("id"), source, f"{path}.id")
-        label = entry.get("label", loc_id)
-        locations.append(Location(loc_id, _string(label, source, f"{path}.label")))
+        label = _string(entry.get("label", loc_id), source, f"{path}.label")
+        raw_phrase = entry.get("in")
+        in_phrase = "" if raw_phrase is None else _string(raw_phrase, source, f"{path}.in").strip()
+        if in_phrase:
+            # The phrase is what the robot says; the label is what the page shows and what the
+            # parser matches answers against: they must name the same place.
+            missing = [w for w in _words(label) if w not in _words(in_phrase)]
+            if missing:
+                raise DomainError(
+                    source,
+                    f"{path}.in",
+                    f"{_quote(in_phrase)} does not name the place: it lacks {missing} of the "
+                    f"label {label!r}",
+                )
+        locations.append(Location(loc_id, label, in_phrase))
     ids = [loc.id for loc in locations]
     for i, loc_id in enumerate(ids):
         if ids.index(loc_id) != i:
@@ -421,25 +434,46 @@ def domain_to_json(domain: Domain) -> dict[str, Any]:
         "name": domain.name,
         "description": domain.description,
         "features": {f.name: list(f.values) for f in domain.features},
-        "locations": [{"id": loc.id, "label": loc.label} for loc in domain.locations],
+        "locations": [_location_to_json(loc) for loc in domain.locations],
         "location_groups": {g: list(m) for g, m in domain.location_groups},
         "objects": [{"name": o.name, "features": o.as_dict()} for o in domain.objects],
         "hypotheses": hyp,
     }
 
 
+def _location_to_json(loc: Location) -> dict[str, str]:
+    out = {"id": loc.id, "label": loc.label}
+    if loc.in_phrase:
+        out["in"] = loc.in_phrase
+    return out
+
+
+def _words(text: str) -> list[str]:
+    return "".join(ch if ch.isalnum() else " " for ch in text.lower()).split()
+
+
 def _mapping(raw: Any, source: str, path: str) -> dict[str, Any]:
     if not isinstance(raw, dict):
-        raise DomainError(source, path, f"must be an object, got {type(raw).__name__}")
+        raise DomainError(source, path, f"must be an object, got {_json_kind(raw)}")
     for key in raw:
         if not isinstance(key, str):
             raise DomainError(source, path, f"keys must be strings, got {_quote(key)}")
     return raw
 
 
+def _json_kind(raw: Any) -> str:
+    """What a decoded JSON value is, in JSON's words (a missing key reads as null)."""
+    if raw is None:
+        return "nothing (the key is missing or null)"
+    if isinstance(raw, bool):
+        return f"{str(raw).lower()}"
+    kinds = {list: "an array", str: "a string", int: "a number", float: "a number"}
+    return kinds.get(type(raw), type(raw).__name__) + f" {_quote(raw)}"
+
+
 def _string(raw: Any, source: str, path: str) -> str:
     if not isinstance(raw, str) or not raw.strip():
-        raise DomainError(source, path, f"must be a non-empty string, got {_quote(raw)}")
+        raise DomainError(source, path, f"must be a non-empty string, got {_json_kind(raw)}")
     return _text(raw, source, path, MAX_NAME_CHARS)
 
 

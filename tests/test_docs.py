@@ -254,6 +254,7 @@ def test_the_minimal_domain_in_the_docs_loads_and_learns():
     assert domain.name == "desk"
     assert domain.feature_names == ("kind", "colour")
     assert domain.location_ids == ("drawer", "tray", "shelf")
+    assert [loc.in_phrase for loc in domain.locations] == ["", "on the desk tray", ""]
     assert dict(domain.location_groups) == {"on the desk": ("tray", "shelf")}
     assert domain.object_names == ("blue pen", "red paper")
     assert isinstance(domain.hypotheses, inf.ExplicitSpace)

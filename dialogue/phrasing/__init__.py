@@ -7,12 +7,22 @@ names the object, and it offers exactly what the structured question offers. The
 with the best log-likelihood per token wins; when none is valid the deterministic
 `template_text` is used. Either way the result records the path taken and why.
 
+Places are named by `place_phrase` ("in the whites basket": the domain's own `"in"` phrase, or
+one built from the label) and options listed by `spoken_list`, in questions and in the robot's
+other replies alike.
+
 Nothing downstream sees raw model text: a candidate only becomes `PhrasedQuestion.text` after it
 passes every rule.
 """
 
 from __future__ import annotations
 
+from dialogue.phrasing._places import (
+    location_phrase,
+    place_phrase,
+    places_list,
+    spoken_list,
+)
 from dialogue.phrasing._prompt import (
     Candidate,
     PhrasedQuestion,
@@ -33,6 +43,10 @@ __all__ = [
     "PhrasingPath",
     "Rule",
     "choose",
+    "location_phrase",
+    "place_phrase",
+    "places_list",
+    "spoken_list",
     "phrase_prompt",
     "phrase_question",
     "reask_text",

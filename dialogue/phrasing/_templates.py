@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 from dialogue._errors import DialogueError
 from dialogue.lexicon import lexicon
+from dialogue.phrasing._places import place_phrase, places_list, spoken_list, target_phrase
 from inference.domain import Domain
 from inference.evidence import (
     FeatureQuestion,
@@ -36,18 +37,19 @@ def template_text(question: Question, domain: Domain) -> str:
             )
         return (
             f"Which mattered for where the {question.object} {'go' if they else 'goes'}: "
-            f"{'their' if they else 'its'} {_join(names, 'or')}?"
+            f"{'their' if they else 'its'} {spoken_list(names, 'or')}?"
         )
     if isinstance(question, HypothesisQuestion):
         _check_locations(question.locations, domain)
-        where = _place_phrase(question.target)
+        where = target_phrase(question.target, domain)
         if not question.condition:
             return f"Does everything go {where}?"
         return f"Do {_items_phrase(question.condition, domain)} go {where}?"
     if isinstance(question, StateQuestion):
-        label = _location_label(question.location, domain)
+        _location_label(question.location, domain)
         verb = "Are" if _plural_name(question.object) else "Is"
-        return f"{verb} the {question.object} placed correctly {_place_phrase(label)}?"
+        where = place_phrase(domain, question.location)
+        return f"{verb} the {question.object} placed correctly {where}?"
     return f"Where should the {question.object} go?"
 
 
@@ -61,20 +63,9 @@ def reask_text(question: Question, domain: Domain) -> str:
         return f"{sorry} {text} You can name more than one."
     if isinstance(question, HypothesisQuestion | StateQuestion):
         return f"{sorry} {text} Please say yes, no or not sure."
-    labels = [loc.label for loc in domain.locations]
-    sep = "; " if any("," in label for label in labels) else ", "
-    options = sep.join(labels[:-1]) + f"{sep.rstrip()} or {labels[-1]}"
-    return f"{sorry} {text} The places are: {options}."
+    return f"{sorry} {text} The places are: {places_list(domain)}."
 
 
-def _join(words: Sequence[str], conjunction: str) -> str:
-    if len(words) == 1:
-        return words[0]
-    return f"{', '.join(words[:-1])} {conjunction} {words[-1]}"
-
-
-# Labels whose last word is a container take "in"; shelves, racks and sides take "on".
-_IN_WORDS = _LEX.container_words
 # Features whose values are nouns: "white shirts", not "white shirt items".
 _NOUN_FEATURES = _LEX.noun_features
 _SIZE_FEATURES = frozenset({"size"})
@@ -86,19 +77,6 @@ def _plural_name(name: str) -> bool:
     """Whether an object's name is plural ('black denim trousers', not 'small can of beans')."""
     words = name.lower().split()
     return "of" not in words and words[-1].endswith("s") and not words[-1].endswith("ss")
-
-
-def _place_phrase(label: str) -> str:
-    last = label.replace(",", " ").split()[-1].lower()
-    inside = last in _IN_WORDS or _singular(last) in _IN_WORDS
-    return f"{'in' if inside else 'on'} the {label}"
-
-
-def _singular(word: str) -> str:
-    for ending, replacement in (("ies", "y"), ("xes", "x"), ("ses", "s"), ("s", "")):
-        if word.endswith(ending):
-            return word[: -len(ending)] + replacement
-    return word
 
 
 def _items_phrase(condition: Sequence[tuple[str, str]], domain: Domain) -> str:

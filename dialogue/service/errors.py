@@ -72,14 +72,55 @@ async def mapped_error(request: Request, exc: Exception) -> Response:
 
 
 async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    """Validation errors in the same {"detail": text} shape as every other error."""
-    parts = []
-    for error in exc.errors():
-        where = ".".join(str(x) for x in error.get("loc", ()) if x != "body")
-        parts.append(
-            f"{where}: {error.get('msg', 'invalid')}" if where else str(error.get("msg", "invalid"))
-        )
+    """Validation errors in the same {"detail": text} shape as every other error, worded as
+    what to fix: a body that is not JSON, or not sent as JSON, is said so, not reported as
+    pydantic's "Input should be a valid dictionary"."""
+    content_type = request.headers.get("content-type")
+    parts = [_validation_detail(error, exc.body, content_type) for error in exc.errors()]
     return JSONResponse(error_body("; ".join(parts) or "invalid request", "invalid_request"), 422)
+
+
+# pydantic's error types for "the body is not an object" (a model, or a dict of values)
+_NOT_AN_OBJECT = frozenset({"model_attributes_type", "model_type", "dict_type"})
+_JSON_TYPES = {list: "an array", str: "a string", int: "a number", float: "a number"}
+
+
+def _validation_detail(error: Any, body: Any, content_type: str | None) -> str:
+    loc = tuple(error.get("loc", ()))
+    kind = error.get("type")
+    if kind == "json_invalid":
+        return _invalid_json(body, loc[1] if len(loc) > 1 else None, error.get("ctx", {}))
+    if loc == ("body",):
+        if kind == "missing":
+            return "request body is empty: send a JSON object"
+        if kind in _NOT_AN_OBJECT:
+            given = error.get("input")
+            if isinstance(given, bytes | bytearray) or not _is_json(content_type):
+                sent = f"it was {content_type}" if content_type else "the request had none"
+                return f"send Content-Type: application/json ({sent})"
+            what = "null" if given is None else _JSON_TYPES.get(type(given), type(given).__name__)
+            return f"request body must be a JSON object, got {what}"
+    where = ".".join(str(x) for x in loc if x != "body")
+    msg = str(error.get("msg", "invalid"))
+    return f"{where}: {msg}" if where else msg
+
+
+def _is_json(content_type: str | None) -> bool:
+    media = (content_type or "").split(";")[0].strip().lower()
+    return media == "application/json" or media.endswith("+json")
+
+
+def _invalid_json(body: Any, position: Any, ctx: Any) -> str:
+    """Where the JSON stopped parsing, as line and column (1-based, as editors count)."""
+    reason = ctx.get("error") if isinstance(ctx, dict) else None
+    why = f": {str(reason)[0].lower()}{str(reason)[1:]}" if reason else ""
+    if isinstance(body, bytes | bytearray):
+        body = body.decode("utf-8", errors="replace")
+    if not isinstance(body, str) or not isinstance(position, int):
+        return f"request body is not valid JSON{why}"
+    line = body.count("\n", 0, position) + 1
+    column = position - body.rfind("\n", 0, position)
+    return f"request body is not valid JSON (line {line}, column {column}){why}"
 
 
 async def http_error(request: Request, exc: StarletteHTTPException) -> Response:

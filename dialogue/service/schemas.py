@@ -104,8 +104,17 @@ class AnswerIn(Strict):
 
 
 class LocationOut(BaseModel):
+    # "in" is a Python keyword: the field is `in_`, sent as "in" (as in the domain file).
+    model_config = ConfigDict(serialize_by_alias=True, validate_by_name=True)
+
     id: str
     label: str
+    in_: str = Field(
+        validation_alias="in",
+        serialization_alias="in",
+        description='how the robot says an object is there ("in the whites basket"): the '
+        "domain file's own phrase, or one made from the label",
+    )
 
 
 class ObjectOut(BaseModel):

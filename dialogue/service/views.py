@@ -9,6 +9,7 @@ from typing import Any
 from starlette.responses import Response
 
 import inference as inf
+from dialogue.phrasing import location_phrase
 from dialogue.service import schemas
 from dialogue.sessions.session import PendingQuestion, Session
 from dialogue.sessions.turns import Reply, Turn
@@ -40,7 +41,10 @@ def _build_domain_out(domain: inf.Domain) -> schemas.DomainOut:
         name=domain.name,
         description=domain.description,
         features={f.name: list(f.values) for f in domain.features},
-        locations=[schemas.LocationOut(id=loc.id, label=loc.label) for loc in domain.locations],
+        locations=[
+            schemas.LocationOut(id=loc.id, label=loc.label, in_=location_phrase(loc))
+            for loc in domain.locations
+        ],
         location_groups={g: list(m) for g, m in domain.location_groups},
         objects=[schemas.ObjectOut(name=o.name, features=o.as_dict()) for o in domain.objects],
         hypothesis_space="family" if isinstance(domain.hypotheses, inf.TreeFamily) else "explicit",

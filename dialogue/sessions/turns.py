@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 import inference as inf
 from dialogue.parsing import AskConfirm, AskLocation, ParseContext, asked_for, to_answer
-from dialogue.phrasing import reask_text
+from dialogue.phrasing import place_phrase, places_list, reask_text
 from dialogue.sessions.language import Language
 from dialogue.sessions.session import (
     ConflictError,
@@ -139,8 +139,8 @@ def _after_feedback(turn: Turn, language: Language) -> None:
     obj = last.payload["object"]
     moment: inf.policy.Moment = "correction" if last.type == "corrected" else "acceptance"
     if last.type == "corrected":
-        label = s.domain.location(last.payload["human"]).label
-        turn.replies.append(Reply("ack", f"Got it: the {obj} goes on the {label}."))
+        where = place_phrase(s.domain, last.payload["human"])
+        turn.replies.append(Reply("ack", f"Got it: the {obj} goes {where}."))
     else:
         turn.replies.append(Reply("ack", f"Great, the {obj} stays there."))
     policy = s.settings.make_policy()
@@ -173,15 +173,10 @@ def _propose_next(turn: Turn) -> None:
         turn.replies.append(Reply("done", "All objects are placed. Thank you!"))
         return
     location = s.belief.best_location(obj)
-    turn.emit("proposed", {"object": obj, "location": location})
-    label = s.domain.location(location).label
-    turn.replies.append(
-        Reply(
-            "proposal",
-            f"I'll put the {obj} on the {label}. Is that right?",
-            proposal=(obj, location),
-        )
-    )
+    # The wording is stored with the event, so a resumed session shows what was said.
+    text = f"I'll put the {obj} {place_phrase(s.domain, location)}. Is that right?"
+    turn.emit("proposed", {"object": obj, "location": location, "text": text})
+    turn.replies.append(Reply("proposal", text, proposal=(obj, location)))
 
 
 # ---------------------------------------------------------------- answers
@@ -301,13 +296,11 @@ def chat(session: Session, text: str, language: Language) -> Turn:
     turn.emit(
         "said", {"text": text, "meaning": "unclear", "awaiting_location": session.awaiting_location}
     )
-    labels = ", ".join(loc.label for loc in s.domain.locations)
     turn.replies.append(
         Reply(
             "reask",
-            f"Sorry, I didn't catch that. Should the {obj} stay on "
-            f"the {s.domain.location(robot).label}, or go somewhere "
-            f"else ({labels})?",
+            f"Sorry, I didn't catch that. Should the {obj} stay {place_phrase(s.domain, robot)}, "
+            f"or go somewhere else ({places_list(s.domain)})?",
         )
     )
     return turn

@@ -114,6 +114,10 @@ BAD = [
     (("hypotheses",), {"family": "forests"}, "hypotheses.family", "unknown family"),
     (("location_groups",), {"top": ["L7"]}, "location_groups.top[0]", "unknown location"),
     (("colour",), 1, "colour", "unknown key"),
+    (("hypotheses",), KeyError, "hypotheses", "must be an object, got nothing (the key is"),
+    (("hypotheses",), [], "hypotheses", "must be an object, got an array []"),
+    (("locations", 0, "in"), 7, "locations[0].in", "must be a non-empty string, got a number 7"),
+    (("locations", 0, "in"), "in the basket", "locations[0].in", "lacks ['place', '0'] of"),
 ]
 
 

@@ -112,14 +112,18 @@ GOLDEN_TEMPLATES = [
             "bottom rack, right",
             ("red ceramic bowl",),
         ),
-        "Do red bowls go on the bottom rack, right?",
+        "Do red bowls go on the right of the bottom rack?",
     ),
     (
         "dishwasher",
         HypothesisQuestion(CUP, (), ("Q2", "Q4"), "right side", ()),
         "Does everything go on the right side?",
     ),
-    ("dishwasher", STATE_Q, "Is the yellow glass cup placed correctly on the top rack, left?"),
+    (
+        "dishwasher",
+        STATE_Q,
+        "Is the yellow glass cup placed correctly on the left of the top rack?",
+    ),
     ("dishwasher", LOCATION_Q, "Where should the yellow glass cup go?"),
     (
         "pantry",
@@ -147,7 +151,7 @@ GOLDEN_TEMPLATES = [
         "laundry",
         FeatureQuestion("black denim trousers", ("colour", "fabric", "garment")),
         "Which mattered for where the black denim trousers go: "
-        "their colour, fabric or kind of garment?",
+        "their colour, fabric, or kind of garment?",
     ),
     (
         "laundry",
@@ -212,14 +216,14 @@ GOLDEN_REASKS = [
     (
         "dishwasher",
         STATE_Q,
-        "Sorry, I didn't catch that. Is the yellow glass cup placed correctly on the top rack, "
-        "left? Please say yes, no or not sure.",
+        "Sorry, I didn't catch that. Is the yellow glass cup placed correctly on the left of "
+        "the top rack? Please say yes, no or not sure.",
     ),
     (
         "dishwasher",
         LOCATION_Q,
         "Sorry, I didn't catch that. Where should the yellow glass cup go? The places are: "
-        "top rack, left; top rack, right; bottom rack, left; or bottom rack, right.",
+        "top rack left, top rack right, bottom rack left, or bottom rack right.",
     ),
     (
         "pantry",
