@@ -10,6 +10,8 @@
   const FALLBACK_DOMAINS = ["dishwasher", "pantry", "laundry", "dishwasher-all-trees"];
   const SVG_NS = "http://www.w3.org/2000/svg";
   const DRAG_TYPE = "application/x-clarify-object";
+  // The picker's entry for a pasted or loaded domain; no domain name can contain a colon.
+  const OWN_DOMAIN = ":own";
 
   const state = {
     session: null, // the last Session the service returned
@@ -94,8 +96,10 @@
     renderControls();
   }
 
-  // Run one request that changes the session; the reply carries the whole session.
-  async function act(method, path, body) {
+  // Run one request that changes the session; the reply carries the whole session. `said` is
+  // the person's bubble for it: if the service refuses the request, the bubble is marked as
+  // not taken, so the log never shows a refused message as sent.
+  async function act(method, path, body, said = null) {
     if (state.busy) return null;
     setBusy(true);
     showStatus("");
@@ -109,11 +113,18 @@
     } catch (error) {
       const detail = error instanceof ApiError ? error.message : "the service did not answer";
       showStatus(`Could not do that: ${detail}`);
-      addMessage("error", `Could not do that: ${detail}`);
+      if (said) markRefused(said, error instanceof ApiError ? `Not taken: ${detail}` : `Not sent: ${detail}`);
+      else addMessage("error", `Could not do that: ${detail}`);
       return null;
     } finally {
       setBusy(false);
     }
+  }
+
+  function markRefused(item, note) {
+    item.classList.add("refused");
+    item.dataset.refused = "true";
+    item.append(el("span", { className: "note", "data-testid": "refused-note", text: note }));
   }
 
   // ---- session picker ----------------------------------------------------------------------
@@ -133,14 +144,63 @@
     const select = $("domain-select");
     clear(select);
     for (const name of names) select.append(el("option", { value: name, text: name }));
+    select.append(el("option", { value: OWN_DOMAIN, text: "your own domain\u2026" }));
+  }
+
+  // ---- a domain of the person's own ----------------------------------------------------------
+
+  function showOwnDomain() {
+    const own = $("domain-select").value === OWN_DOMAIN;
+    $("own-domain").hidden = !own;
+    if (!own) showOwnDomainError("");
+  }
+
+  function showOwnDomainError(text) {
+    const box = $("own-domain-error");
+    box.textContent = text || "";
+    box.hidden = !text;
+  }
+
+  async function loadOwnDomainFile() {
+    const input = $("own-domain-file");
+    const file = input.files && input.files[0];
+    if (!file) return;
+    try {
+      $("own-domain-text").value = await file.text();
+      showOwnDomainError("");
+    } catch {
+      showOwnDomainError(`Could not read ${file.name}.`);
+    }
+    input.value = ""; // loading the same file again reads it again
+  }
+
+  // The request's domain: a listed name, or the pasted object (null, with the error shown, when
+  // the text is not JSON; the service checks the rest and its loader's error is shown).
+  function chosenDomain() {
+    const value = $("domain-select").value;
+    if (value !== OWN_DOMAIN) return value;
+    const text = $("own-domain-text").value.trim();
+    if (!text) {
+      showOwnDomainError("Paste a domain file or load one first.");
+      return null;
+    }
+    try {
+      return JSON.parse(text);
+    } catch (error) {
+      showOwnDomainError(`That is not valid JSON: ${error.message}`);
+      return null;
+    }
   }
 
   async function newSession(event) {
     if (event) event.preventDefault();
     if (state.busy) return;
-    const domain = $("domain-select").value;
+    const own = $("domain-select").value === OWN_DOMAIN;
+    const domain = chosenDomain();
+    if (domain === null) return;
     setBusy(true);
     showStatus("");
+    if (own) showOwnDomainError("");
     try {
       // The reply is a turn ({messages, session}); a bare Session is accepted too.
       const reply = await api("POST", `${API}/sessions`, { domain });
@@ -148,6 +208,7 @@
       startConversation(session, false, (reply && reply.messages) || []);
     } catch (error) {
       const detail = error instanceof ApiError ? error.message : "the service did not answer";
+      if (own) showOwnDomainError(`The service refused this domain: ${detail}`);
       showStatus(`Could not start a session: ${detail}`);
     } finally {
       setBusy(false);
@@ -185,6 +246,7 @@
     const select = $("domain-select");
     if ([...select.options].some((option) => option.value === domain.name)) {
       select.value = domain.name;
+      showOwnDomain();
     }
     const count = (domain.objects || []).length;
     addMessage(
@@ -205,13 +267,14 @@
     const said = typeof payload.text === "string" && payload.text ? payload.text : null;
     switch (event.type) {
       case "proposed":
-        addMessage("robot proposal", proposalText(session, object, payload.location), { object });
+        // What the robot said, as stored (older logs have no text: worded as the robot does).
+        addMessage("robot proposal", said || proposalText(session, object, payload.location), { object });
         break;
       case "accepted":
-        addMessage("person", said || `Yes, ${labelOf(session, payload.location)} is right for the ${object}.`);
+        addMessage("person", said || acceptText(session, object, payload.location));
         break;
       case "corrected":
-        addMessage("person", said || `No, put the ${object} in ${labelOf(session, payload.human)}.`);
+        addMessage("person", said || correctionText(session, object, payload.human));
         break;
       case "asked":
         if (typeof payload.text === "string") {
@@ -231,8 +294,17 @@
     }
   }
 
+  // The same wording as the robot's own replies, with each place's phrase ("in the whites basket").
   function proposalText(session, object, locationId) {
-    return `I'd put the ${object} here: ${labelOf(session, locationId)}. Is that right?`;
+    return `I'll put the ${object} ${phraseOf(session, locationId)}. Is that right?`;
+  }
+
+  function acceptText(session, object, locationId) {
+    return `Yes, the ${object} goes ${phraseOf(session, locationId)}.`;
+  }
+
+  function correctionText(session, object, locationId) {
+    return `No, put the ${object} ${phraseOf(session, locationId)}.`;
   }
 
   function answerText(session, value) {
@@ -250,7 +322,10 @@
   function applySession(session) {
     const previous = state.session;
     state.session = session;
-    $("session-id").textContent = session ? `Session ${session.id}` : "";
+    $("session-id").textContent = session ? `session ${session.id.slice(0, 8)}` : "";
+    $("session-id").title = session ? session.id : "";
+    $("session-domain").textContent =
+      session && session.domain ? `Domain: ${session.domain.name}` : "";
     renderGrid(session);
     renderQueue(session);
     renderProposal(session, previous);
@@ -275,6 +350,13 @@
   function labelOf(session, locationId) {
     const found = locations(session).find((loc) => loc.id === locationId);
     return found ? found.label : locationId;
+  }
+
+  // How the robot says an object is at a place: the service sends each location's phrase.
+  function phraseOf(session, locationId) {
+    const found = locations(session).find((loc) => loc.id === locationId);
+    if (found && typeof found.in === "string" && found.in) return found.in;
+    return `on the ${found ? found.label : locationId}`;
   }
 
   function canGiveFeedback(session) {
@@ -443,11 +525,11 @@
     if (!canGiveFeedback(session) || state.busy) return;
     const object = session.proposal.object;
     if (locationId === session.proposal.location) {
-      addMessage("person", `Yes, ${labelOf(session, locationId)} is right for the ${object}.`);
-      act("POST", observationsPath(session), { kind: "acceptance", object });
+      const said = addMessage("person", acceptText(session, object, locationId));
+      act("POST", observationsPath(session), { kind: "acceptance", object }, said);
     } else {
-      addMessage("person", `No, put the ${object} in ${labelOf(session, locationId)}.`);
-      act("POST", observationsPath(session), { kind: "correction", object, location: locationId });
+      const said = addMessage("person", correctionText(session, object, locationId));
+      act("POST", observationsPath(session), { kind: "correction", object, location: locationId }, said);
     }
   }
 
@@ -456,8 +538,8 @@
     const session = state.session;
     if (!canMovePlaced(session) || state.busy) return;
     if (session.placements[object] === locationId) return;
-    addMessage("person", `Actually, put the ${object} in ${labelOf(session, locationId)}.`);
-    act("POST", observationsPath(session), { kind: "correction", object, location: locationId });
+    const said = addMessage("person", `Actually, put the ${object} ${phraseOf(session, locationId)}.`);
+    act("POST", observationsPath(session), { kind: "correction", object, location: locationId }, said);
   }
 
   function renderQueue(session) {
@@ -570,26 +652,55 @@
     });
   }
 
+  function messagesPath(session) {
+    return `${API}/sessions/${encodeURIComponent(session.id)}/messages`;
+  }
+
+  // The one send control: what is typed goes as a chat message; with nothing typed, the options
+  // ticked for a feature question go as the structured answer.
   async function sendText(event) {
     event.preventDefault();
     const input = $("chat-input");
     const text = input.value.trim();
     const session = state.session;
-    if (!text || !session || state.busy) return;
-    addMessage("person", text);
+    if (!session || state.busy) return;
+    if (!text) {
+      const ticked = tickedFeatures();
+      if (ticked === null) return;
+      if (!ticked.length) {
+        showStatus("Tick what mattered, or type an answer, then press Send.");
+        return;
+      }
+      answer({ features: ticked }, `The ${ticked.join(" and the ")}.`);
+      return;
+    }
+    const said = addMessage("person", text);
     input.value = "";
-    const reply = await act("POST", `${API}/sessions/${encodeURIComponent(session.id)}/messages`, {
-      text,
-    });
+    const reply = await act("POST", messagesPath(session), { text }, said);
     // A refused message (too long, model busy, offline) goes back in the box to send again.
     if (reply === null && !input.value) input.value = text;
+  }
+
+  // The features ticked in the open feature question, or null when none is open.
+  function tickedFeatures() {
+    const form = document.querySelector("#quick-replies form.features");
+    if (!form) return null;
+    return [...form.querySelectorAll("input:checked")].map((box) => box.value);
   }
 
   function answer(body, said) {
     const session = state.session;
     if (!session || !session.pending_question) return;
-    addMessage("person", said);
-    act("POST", `${API}/sessions/${encodeURIComponent(session.id)}/answers`, body);
+    const bubble = addMessage("person", said);
+    act("POST", `${API}/sessions/${encodeURIComponent(session.id)}/answers`, body, bubble);
+  }
+
+  // "Not sure" goes as the words a person would type, so the service reads it as it reads them.
+  function notSure() {
+    const session = state.session;
+    if (!session || !session.pending_question) return;
+    const said = addMessage("person", "Not sure.");
+    act("POST", messagesPath(session), { text: "not sure" }, said);
   }
 
   // Quick replies for the pending question, from question.options.
@@ -597,6 +708,8 @@
     const box = $("quick-replies");
     clear(box);
     const question = session.pending_question;
+    const input = $("chat-input");
+    input.placeholder = 'Answer, or say "looks good"';
     if (!question) {
       box.hidden = true;
       return;
@@ -609,8 +722,9 @@
     }
     const options = question.options || {};
     if (Array.isArray(options.features)) {
+      // Ticked options are sent by the composer's Send: no second send button here.
       const form = el("form", { className: "features", "data-testid": "feature-options" });
-      const legend = el("legend", { text: "Which of these matter?" });
+      const legend = el("legend", { text: "Tick what mattered, then press Send" });
       const fieldset = el("fieldset", {}, [legend]);
       for (const feature of options.features) {
         const id = `feature-${feature}`;
@@ -624,26 +738,28 @@
       form.append(fieldset);
       form.append(
         el("div", { className: "actions" }, [
-          el("button", { type: "submit", className: "primary", "data-testid": "option-send", text: "Send" }),
           el("button", {
             type: "button",
             "data-testid": "option-none",
             text: "None of them",
             onclick: () => answer({ features: [] }, "None of them."),
           }),
+          el("button", {
+            type: "button",
+            "data-testid": "option-not-sure",
+            text: "Not sure",
+            onclick: notSure,
+          }),
         ]),
       );
       form.addEventListener("submit", (event) => {
         event.preventDefault();
-        const chosen = [...form.querySelectorAll("input:checked")].map((input) => input.value);
-        if (!chosen.length) {
-          showStatus("Tick at least one, or press \u201cNone of them\u201d.");
-          return;
-        }
-        answer({ features: chosen }, `The ${chosen.join(" and the ")}.`);
+        $("composer").requestSubmit();
       });
       box.append(form);
+      input.placeholder = "Tick and press Send, or type";
     } else if (Array.isArray(options.answers)) {
+      const shown = { yes: "Yes", no: "No", unsure: "Not sure" };
       box.append(
         el(
           "div",
@@ -652,8 +768,8 @@
             el("button", {
               type: "button",
               "data-testid": `option-${value}`,
-              text: value,
-              onclick: () => answer({ answer: value }, value),
+              text: shown[value] || value,
+              onclick: () => answer({ answer: value }, shown[value] || value),
             }),
           ),
         ),
@@ -807,7 +923,10 @@
   async function init() {
     $("picker").addEventListener("submit", newSession);
     $("composer").addEventListener("submit", sendText);
+    $("domain-select").addEventListener("change", showOwnDomain);
+    $("own-domain-file").addEventListener("change", loadOwnDomainFile);
     await loadDomains();
+    showOwnDomain();
     const id = new URL(window.location.href).searchParams.get("session");
     if (id) await resumeSession(id);
     document.body.dataset.ready = "true";

@@ -115,3 +115,58 @@ def test_answer_with_two_fields_is_a_422_naming_the_rule(client):
     sid = _session(client)
     r = client.post(f"/v1/sessions/{sid}/answers", json={"answer": "yes", "location": "Q1"})
     assert r.status_code == 422 and "exactly one of" in r.json()["detail"]
+
+
+# ---------------------------------------------------------------- bodies that say what to fix
+
+JSON = {"Content-Type": "application/json"}
+
+
+@pytest.mark.parametrize(
+    ("body", "headers", "detail"),
+    [
+        (
+            b'{"domain": "dishwasher",,}',
+            JSON,
+            "request body is not valid JSON (line 1, column 25): "
+            "expecting property name enclosed in double quotes",
+        ),
+        (
+            b'{"domain":\n  "dishwasher"\n  "policy": {}}',
+            JSON,
+            "request body is not valid JSON (line 3, column 3): expecting ',' delimiter",
+        ),
+        (
+            b'{"domain": "dishwasher"}',
+            {},
+            "send Content-Type: application/json (the request had none)",
+        ),
+        (
+            b'{"domain": "dishwasher"}',
+            {"Content-Type": "application/x-www-form-urlencoded"},
+            "send Content-Type: application/json (it was application/x-www-form-urlencoded)",
+        ),
+        (b'["dishwasher"]', JSON, "request body must be a JSON object, got an array"),
+        (b'"dishwasher"', JSON, "request body must be a JSON object, got a string"),
+        (b"", JSON, "request body is empty: send a JSON object"),
+    ],
+    ids=["json", "json-lines", "no-type", "form-type", "array", "string", "empty"],
+)
+def test_a_body_that_cannot_be_read_says_what_to_fix(client, body, headers, detail):
+    r = client.post("/v1/sessions", content=body, headers=headers)
+    assert r.status_code == 422
+    assert r.json() == {"detail": detail, "code": "invalid_request"}
+
+
+def test_a_message_without_content_type_says_so(client):
+    sid = _session(client)
+    r = client.post(f"/v1/sessions/{sid}/messages", content=b'{"text": "looks good"}')
+    assert r.status_code == 422
+    assert r.json()["detail"] == "send Content-Type: application/json (the request had none)"
+    assert len(client.get(f"/v1/sessions/{sid}/events").json()) == 2  # nothing was applied
+
+
+def test_field_errors_still_name_the_field(client):
+    r = client.post("/v1/sessions", json={"domian": "dishwasher"})
+    assert r.status_code == 422
+    assert r.json()["detail"] == "domain: Field required; domian: Extra inputs are not permitted"

@@ -3,7 +3,8 @@
 The service runs in a background thread (uvicorn on a free port of 127.0.0.1, a temporary SQLite
 file); the page is driven with Playwright: drag the proposed object to another cell, answer the
 question the robot asks by typing, and check that the belief chart moved after each. The test
-saves `docs/screenshot.png`.
+saves `docs/screenshot.png`. The page's parts that need no model (the phone layout, own domains,
+refused messages, the send control) are tested in test_page.py.
 
 Chromium is Debian's (/usr/bin/chromium, `make chromium`); Playwright's own browsers are never
 downloaded.
@@ -13,30 +14,17 @@ from __future__ import annotations
 
 import json
 import shutil
-import socket
-import threading
-import time
-import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 
+from tests.dialogue.service.browser import CHROMIUM, RecordedPage, ThreadServer, launch
 from tests.paths import ROOT
 
 pytestmark = [pytest.mark.browser, pytest.mark.model, pytest.mark.slow]
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-VIEWPORT = {"width": 1280, "height": 800}
 SCREENSHOT = ROOT / "docs" / "screenshot.png"
 READY_TIMEOUT_S = 300.0  # the first run ever also converts the GGUF weights (~20 s)
 STEP_TIMEOUT_MS = 120_000  # one reply may phrase a question with the model on a slow CPU
@@ -47,54 +35,6 @@ if shutil.which(CHROMIUM) is None:
 sync_api = pytest.importorskip("playwright.sync_api")
 
 
-class _Server:
-    """uvicorn serving `app` from a daemon thread, on a socket bound before it starts."""
-
-    def __init__(self, app: Any) -> None:
-        import uvicorn
-
-        self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.socket.bind(("127.0.0.1", 0))
-        port = self.socket.getsockname()[1]
-        self.url = f"http://127.0.0.1:{port}"
-        config = uvicorn.Config(app, log_level="warning", ws="none", lifespan="on")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(
-            target=self.server.run,
-            kwargs={"sockets": [self.socket]},
-            daemon=True,
-            name="uvicorn-test",
-        )
-
-    def __enter__(self) -> _Server:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=30)
-        self.socket.close()
-
-    def wait_ready(self, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        last = "no answer"
-        while time.monotonic() < deadline:
-            if not self.thread.is_alive():
-                raise RuntimeError("the service thread died while starting")
-            try:
-                with urllib.request.urlopen(f"{self.url}/ready", timeout=5) as response:
-                    if response.status == 200:
-                        return
-            except urllib.error.HTTPError as exc:  # 503 while the model loads
-                last = f"{exc.code} {exc.read().decode(errors='replace')}"
-                exc.close()
-            except OSError as exc:
-                last = str(exc)
-            time.sleep(0.5)
-        raise TimeoutError(f"/ready did not turn 200 in {timeout:.0f} s; last answer: {last}")
-
-
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     from dialogue.service.app import create_app
@@ -102,7 +42,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
     database = tmp_path_factory.mktemp("web") / "clarify.db"
     settings = Settings(database_url=f"sqlite:///{database}", load_model=True)
-    with _Server(create_app(settings)) as server:
+    with ThreadServer(create_app(settings)) as server:
         server.wait_ready(READY_TIMEOUT_S)
         yield server.url
 
@@ -110,40 +50,16 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     with sync_api.sync_playwright() as playwright:
-        chromium = playwright.chromium.launch(
-            executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True
-        )
+        chromium = launch(playwright)
         yield chromium
         chromium.close()
 
 
-class _Page:
-    """A fresh page that records console errors, uncaught exceptions and dialogs."""
-
-    def __init__(self, browser: Any) -> None:
-        self.context = browser.new_context(viewport=VIEWPORT)
-        self.page = self.context.new_page()
-        self.page.set_default_timeout(STEP_TIMEOUT_MS)
-        self.errors: list[str] = []
-        self.dialogs: list[str] = []
-        self.page.on("console", self._console)
-        self.page.on("pageerror", lambda exc: self.errors.append(f"uncaught: {exc}"))
-        self.page.on("dialog", self._dialog)
-
-    def _console(self, message: Any) -> None:
-        if message.type == "error":
-            self.errors.append(f"console: {message.text}")
-
-    def _dialog(self, dialog: Any) -> None:
-        self.dialogs.append(dialog.message)
-        dialog.dismiss()
-
-
 @pytest.fixture
-def page(browser: Any) -> Iterator[_Page]:
-    recorded = _Page(browser)
+def page(browser: Any) -> Iterator[RecordedPage]:
+    recorded = RecordedPage(browser, timeout_ms=STEP_TIMEOUT_MS)
     yield recorded
-    recorded.context.close()
+    recorded.close()
 
 
 def _probabilities(page: Any) -> dict[str, float]:
@@ -184,7 +100,7 @@ def _answer_text(question: dict[str, Any]) -> str:
     return "yes"
 
 
-def test_drag_answer_and_chart(service: str, page: _Page) -> None:
+def test_drag_answer_and_chart(service: str, page: RecordedPage) -> None:
     p = page.page
     session = _start(p, service)
     assert p.locator("#grid .cell").count() == len(session["domain"]["locations"]) == 4
@@ -242,7 +158,7 @@ def test_drag_answer_and_chart(service: str, page: _Page) -> None:
 MARKUP = '<img src=x onerror=alert(1)><script>alert("x")</script>'
 
 
-def test_server_text_renders_as_text(service: str, page: _Page) -> None:
+def test_server_text_renders_as_text(service: str, page: RecordedPage) -> None:
     """Markup in a question, an object name or a bar label shows as characters, never runs."""
     p = page.page
     _start(p, service)
@@ -272,7 +188,7 @@ def test_server_text_renders_as_text(service: str, page: _Page) -> None:
     assert page.errors == []
 
 
-def test_a_refused_message_is_shown_and_kept(service: str, page: _Page) -> None:
+def test_a_refused_message_is_shown_and_kept(service: str, page: RecordedPage) -> None:
     """Text the service refuses (here: over the length limit, 422) is not lost."""
     p = page.page
     before = _start(p, service)
@@ -288,7 +204,7 @@ def test_a_refused_message_is_shown_and_kept(service: str, page: _Page) -> None:
     assert [e for e in page.errors if "status of 422" not in e] == []
 
 
-def test_domains_listed(service: str, page: _Page) -> None:
+def test_domains_listed(service: str, page: RecordedPage) -> None:
     """The picker lists what GET /v1/domains lists."""
     with urllib.request.urlopen(f"{service}/v1/domains", timeout=10) as response:
         listed = json.load(response)
@@ -296,5 +212,5 @@ def test_domains_listed(service: str, page: _Page) -> None:
     p.goto(f"{service}/")
     p.wait_for_selector("body[data-ready=true]")
     options = p.get_by_test_id("domain-select").locator("option").all_text_contents()
-    assert options == listed
+    assert options == [*listed, "your own domain\u2026"]
     assert page.errors == []
