@@ -28,8 +28,10 @@ class ServerProcess:
         model: bool = False,
         port: int | None = None,
         env: dict[str, str] | None = None,
+        extra_args: tuple[str, ...] = (),
     ) -> None:
         self.database = database
+        self.extra_args = extra_args
         self.model = model
         self.port = port or free_port()
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -55,6 +57,7 @@ class ServerProcess:
         ]
         if not self.model:
             args.append("--no-model")
+        args += self.extra_args
         started = time.perf_counter()
         log_path = self.database.with_suffix(".log")
         with log_path.open("ab") as log:

@@ -91,7 +91,8 @@ def served_domains(paths: list[Path]) -> dict[str, inf.Domain]:
         try:
             domains[name] = inf.load_domain(file)
         except inf.DomainError as exc:
-            raise ConfigurationError(f"domain file {str(file)!r}: {exc.problem}") from exc
+            where = f"at {exc.path}: " if exc.path else ""
+            raise ConfigurationError(f"domain file {str(file)!r}: {where}{exc.problem}") from exc
     return domains
 
 
