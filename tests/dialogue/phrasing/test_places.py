@@ -24,7 +24,7 @@ from dialogue.phrasing import (
 )
 from dialogue.sessions.language import Language
 from dialogue.sessions.session import Session, SessionSettings, creation_event
-from dialogue.sessions.turns import begin, observe
+from dialogue.sessions.turns import begin, chat, observe
 from tests.conftest import small_domain_json
 
 
@@ -179,3 +179,17 @@ def test_a_correction_is_acknowledged_with_the_places_phrase():
     ack = corrected.replies[0].text
     assert ack == f"Got it: the {obj} goes {place_phrase(session.domain, other)}."
     assert "on the " not in ack
+
+
+def test_an_unclear_reply_to_a_proposal_lists_the_places_without_inner_commas():
+    session = _session("dishwasher")
+    for event in begin(session).events:
+        session.apply(event)
+    obj, robot = session.proposal or ("", "")
+    turn = chat(session, "qwzx vbnm", Language(None))
+    assert [r.kind for r in turn.replies] == ["reask"]
+    assert turn.replies[0].text == (
+        f"Sorry, I didn't catch that. Should the {obj} stay {place_phrase(session.domain, robot)}"
+        ", or go somewhere else (top rack left, top rack right, bottom rack left, or bottom rack "
+        "right)?"
+    )
