@@ -115,6 +115,9 @@ class Domain:
     location_groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
     description: str = ""
     source: str = field(default="<memory>", compare=False)
+    # Where the locations sit, for relative words ("one lower", "the other side"): rows from top
+    # to bottom, each from left to right; locations outside it (a door rack) have no position.
+    layout: tuple[tuple[str, ...], ...] = ()
     # Derived once: the engine asks for these in its inner loops.
     feature_names: tuple[str, ...] = field(init=False, repr=False, compare=False)
     location_ids: tuple[str, ...] = field(init=False, repr=False, compare=False)
@@ -143,6 +146,19 @@ class Domain:
         except ValueError:
             raise KeyError(name) from None
 
+    def position(self, location_id: str) -> tuple[int, int] | None:
+        """(row, column) of a location in the layout, or None when the layout leaves it out."""
+        for row, ids in enumerate(self.layout):
+            if location_id in ids:
+                return row, ids.index(location_id)
+        return None
+
+    def at_position(self, row: int, column: int) -> str | None:
+        """The location at (row, column) of the layout, or None when there is none."""
+        if 0 <= row < len(self.layout) and 0 <= column < len(self.layout[row]):
+            return self.layout[row][column]
+        return None
+
     def make_object(self, name: str, features: Mapping[str, str]) -> DomainObject:
         """Validate and build an object of this domain (for objects not in the domain file)."""
         from .domain import _parse_object  # the loader validates; it imports these types
@@ -169,6 +185,7 @@ class Domain:
             self.location_groups,
             self.description,
             self.source,
+            self.layout,
         )
 
 

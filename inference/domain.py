@@ -156,6 +156,7 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
             "features",
             "locations",
             "location_groups",
+            "layout",
             "objects",
             "hypotheses",
         },
@@ -172,6 +173,7 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
     locations = _parse_locations(top.get("locations"), source)
     location_ids = {loc.id for loc in locations}
     groups = _parse_groups(top.get("location_groups", {}), location_ids, source)
+    layout = _parse_layout(top.get("layout"), locations, source)
     raw_objects = top.get("objects")
     if not isinstance(raw_objects, list) or not 1 <= len(raw_objects) <= MAX_OBJECTS:
         raise DomainError(source, "objects", f"must be a list of 1 to {MAX_OBJECTS} objects")
@@ -185,7 +187,9 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
         seen.add(obj.name)
     hypotheses = _parse_hypotheses(top.get("hypotheses"), features, location_ids, source)
     _check_size(hypotheses, features, len(locations), len(objects), source)
-    return Domain(name, features, locations, objects, hypotheses, groups, description, source)
+    return Domain(
+        name, features, locations, objects, hypotheses, groups, description, source, layout
+    )
 
 
 def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
@@ -246,6 +250,48 @@ def _parse_groups(
                 raise DomainError(source, f"{path}[{i}]", f"unknown location {_quote(member)}")
         groups.append((gname, tuple(members)))
     return tuple(groups)
+
+
+def _parse_layout(
+    raw: Any, locations: tuple[Location, ...], source: str
+) -> tuple[tuple[str, ...], ...]:
+    """Optional `{"rows": [[id, ...], ...]}` (top to bottom, each left to right) or
+    `{"order": [id, ...]}` (top to bottom, one column); as rows."""
+    if raw is None:
+        return ()
+    entry = _mapping(raw, source, "layout")
+    _only_keys(entry, {"rows", "order"}, source, "layout")
+    if len(entry) != 1:
+        raise DomainError(source, "layout", "needs exactly one of 'rows' or 'order'")
+    ids = [loc.id for loc in locations]
+    if "order" in entry:
+        order = entry["order"]
+        if not isinstance(order, list) or len(order) < 2:
+            raise DomainError(source, "layout.order", "must be a list of at least 2 location ids")
+        rows_raw: list[Any] = [[item] for item in order]
+        paths = [f"layout.order[{i}]" for i in range(len(order))]
+    else:
+        rows_raw = entry["rows"]
+        if not isinstance(rows_raw, list) or not rows_raw:
+            raise DomainError(source, "layout.rows", "must be a non-empty list of rows")
+        paths = []
+        for r, row in enumerate(rows_raw):
+            if not isinstance(row, list) or not row:
+                raise DomainError(
+                    source, f"layout.rows[{r}]", "must be a non-empty list of location ids"
+                )
+            paths += [f"layout.rows[{r}][{c}]" for c in range(len(row))]
+    seen: set[str] = set()
+    flat = [item for row in rows_raw for item in row]
+    for path, item in zip(paths, flat, strict=True):
+        if item not in ids:
+            raise DomainError(
+                source, path, f"unknown location {_quote(item)}; locations are {_some(ids)}"
+            )
+        if item in seen:
+            raise DomainError(source, path, f"location {_quote(item)} appears twice in the layout")
+        seen.add(item)
+    return tuple(tuple(row) for row in rows_raw)
 
 
 def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: str) -> DomainObject:
@@ -423,6 +469,7 @@ def domain_to_json(domain: Domain) -> dict[str, Any]:
         "features": {f.name: list(f.values) for f in domain.features},
         "locations": [{"id": loc.id, "label": loc.label} for loc in domain.locations],
         "location_groups": {g: list(m) for g, m in domain.location_groups},
+        **({"layout": {"rows": [list(r) for r in domain.layout]}} if domain.layout else {}),
         "objects": [{"name": o.name, "features": o.as_dict()} for o in domain.objects],
         "hypotheses": hyp,
     }

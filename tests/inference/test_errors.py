@@ -114,6 +114,12 @@ BAD = [
     (("hypotheses",), {"family": "forests"}, "hypotheses.family", "unknown family"),
     (("location_groups",), {"top": ["L7"]}, "location_groups.top[0]", "unknown location"),
     (("colour",), 1, "colour", "unknown key"),
+    (("layout",), {"rows": [["L0", "L9"]]}, "layout.rows[0][1]", "unknown location 'L9'"),
+    (("layout",), {"rows": [["L0"], ["L0"]]}, "layout.rows[1][0]", "'L0' appears twice"),
+    (("layout",), {"rows": [["L0"], []]}, "layout.rows[1]", "non-empty list of location ids"),
+    (("layout",), {"order": ["L1"]}, "layout.order", "at least 2 location ids"),
+    (("layout",), {"order": ["L0", "L1"], "rows": [["L0"]]}, "layout", "exactly one of"),
+    (("layout",), {"grid": [["L0"]]}, "layout.grid", "unknown key 'grid'"),
 ]
 
 
