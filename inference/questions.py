@@ -116,13 +116,29 @@ def follow_up_questions(
     Asking where `obj` goes, or whether it is right where the person just left it, would ask
     what they just showed, so no location question is among them and the state questions are
     about the objects placed before instead ("is the blue mug placed correctly?").
+
+    A hypothesis question must not read as if the robot ignored what the person did: it names
+    a target holding the location `obj` was just left at ("do red items go on the bottom
+    rack?", not "...on the top rack?" right after a red bowl went to the bottom rack), and its
+    answer is not settled by the placements already (some object it covers is still to place,
+    and none is placed outside its target).
     """
     _check_kinds(kinds)
     own = [k for k in kinds if k in ("feature", "hypothesis")]
     questions = candidate_questions(domain, obj, scene, kinds=own) if own else []
+    if obj in placed:
+        questions = [q for q in questions if _open_after(q, placed)]
     if "state" in kinds:
         questions += [StateQuestion(other, loc) for other, loc in placed.items() if other != obj]
     return questions
+
+
+def _open_after(question: Question, placed: Mapping[str, str]) -> bool:
+    """Whether a question is still open, and consistent with, the placements shown."""
+    if not isinstance(question, HypothesisQuestion):
+        return True
+    shown = [placed[name] for name in question.covers if name in placed]
+    return len(shown) < len(question.covers) and all(loc in question.locations for loc in shown)
 
 
 def expected_information_gain(belief: Belief, questions: Sequence[Question]) -> FloatArray:

@@ -155,9 +155,28 @@ def test_follow_up_questions_never_ask_what_the_person_just_showed():
     states = [(q.object, q.location) for q in questions if isinstance(q, inf.StateQuestion)]
     assert states == [(names[0], "Q1"), (names[1], "Q3")]
     assert all(q.object == obj for q in questions if q.kind in ("feature", "hypothesis"))
-    # Every candidate about the object other than where it goes, and nothing more.
+    # Every candidate about the object other than where it goes, and nothing more, less the
+    # hypothesis questions the placements contradict or settle already.
     about = inf.candidate_questions(domain, obj, names, kinds=("feature", "hypothesis"))
-    assert [q for q in questions if q.kind != "state"] == about
+
+    def open_after(q):
+        if not isinstance(q, inf.HypothesisQuestion):
+            return True
+        shown = [placed[n] for n in q.covers if n in placed]
+        return len(shown) < len(q.covers) and all(loc in q.locations for loc in shown)
+
+    kept = [q for q in questions if q.kind != "state"]
+    assert kept == [q for q in about if open_after(q)]
+    assert len(kept) < len(about)
+    hypotheses = {(q.condition, q.target) for q in kept if isinstance(q, inf.HypothesisQuestion)}
+    # The plate was just left at Q2 (top rack, right): ask about there, not the other side.
+    assert ((("material", "plastic"),), "top rack, right") in hypotheses
+    assert ((("material", "plastic"),), "top rack") in hypotheses
+    assert ((("material", "plastic"),), "top rack, left") not in hypotheses
+    assert ((("material", "plastic"),), "bottom rack") not in hypotheses
+    # It is the only purple object: where purple things go, the person has just shown.
+    assert not any(c == (("color", "purple"),) for c, _ in hypotheses)
+    assert all("Q2" in q.locations for q in kept if isinstance(q, inf.HypothesisQuestion))
     only_states = inf.follow_up_questions(domain, obj, names, placed, kinds=("state", "location"))
     assert [(q.object, q.location) for q in only_states] == states
     assert inf.follow_up_questions(domain, obj, names, {}, kinds=("state",)) == []
