@@ -35,7 +35,16 @@ import aiohttp
 
 import inference as inf
 
-CHAT_TEXT = "yes, that's the right spot"
+# Chat turns say yes or correct the proposal; grounding reads some alone, the others need the
+# model (with policy `never`, no question is asked: each turn is one reading).
+CHAT_TEXTS = (
+    "yes, that's the right spot",
+    "yep that's fine",
+    "I reckon that works",
+    "on the right I guess",
+    "hmm, fair enough",
+    "no, put it in the darks basket",
+)
 
 
 def many_objects_domain(n: int) -> dict[str, object]:
@@ -89,6 +98,7 @@ class Driver:
         self.client = client
         self.chat = chat
         self.domain = many_objects_domain(40)
+        self.sent = 0
 
     async def _create(self) -> tuple[int, Any, bytes]:
         body = {"domain": self.domain, "policy": {"name": "never"}}
@@ -116,7 +126,9 @@ class Driver:
             return await self.next_session(tally) or session
         sid = session["id"]
         if self.chat:
-            path, body = f"/v1/sessions/{sid}/messages", {"text": CHAT_TEXT}
+            text = CHAT_TEXTS[self.sent % len(CHAT_TEXTS)]
+            self.sent += 1
+            path, body = f"/v1/sessions/{sid}/messages", {"text": text}
         else:
             path = f"/v1/sessions/{sid}/observations"
             body = {"kind": "acceptance", "object": proposal["object"]}
@@ -209,6 +221,29 @@ async def open_loop(
     return summary
 
 
+def readings(database: Path) -> dict[str, int]:
+    """How the chat turns in the server's log were read: by the model, by grounding because it
+    was sure, or by grounding standing in for the model (busy past the budget, or spent)."""
+    import sqlite3
+
+    counts: Counter[str] = Counter()
+    with sqlite3.connect(database) as db:
+        for (payload,) in db.execute("SELECT payload FROM events"):
+            read = json.loads(payload).get("act", {}).get("read")
+            if read is None:
+                continue
+            reason = read["reason"]
+            if read["by"] == "model":
+                counts["model"] += 1
+            elif "busy" in reason:
+                counts["grounding (model busy past the budget)"] += 1
+            elif "budget" in reason:
+                counts["grounding (budget spent)"] += 1
+            else:
+                counts["grounding (sure)"] += 1
+    return dict(counts)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--url", default=None)
@@ -218,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--overload", action="store_true", help="then offer twice the measured capacity"
     )
+    parser.add_argument(
+        "--turn-budget", type=float, default=None, help="the server's CLARIFY_TURN_BUDGET_S"
+    )
     args = parser.parse_args(argv)
     server = None
     url = args.url
@@ -226,11 +264,10 @@ def main(argv: list[str] | None = None) -> int:
         from tests.server_process import ServerProcess
 
         db = Path(tempfile.mkdtemp(prefix="clarify-load-")) / "load.db"
-        server = ServerProcess(
-            db,
-            model=args.chat,
-            env={"CLARIFY_RATE_LIMIT_PER_SECOND": "100000", "CLARIFY_RATE_LIMIT_BURST": "100000"},
-        )
+        env = {"CLARIFY_RATE_LIMIT_PER_SECOND": "100000", "CLARIFY_RATE_LIMIT_BURST": "100000"}
+        if args.turn_budget is not None:
+            env["CLARIFY_TURN_BUDGET_S"] = str(args.turn_budget)
+        server = ServerProcess(db, model=args.chat, env=env)
         print(f"server ready in {server.start(timeout=180):.1f} s", flush=True)
         url = server.url
     try:
@@ -248,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
             # inflate (it includes the sessions the clients create).
             used = server.cpu_seconds() - cpu_before
             print(f"server CPU: {used / result['ok'] * 1e3:.2f} ms per turn", flush=True)
+        if server is not None and args.chat:
+            print(f"read by: {readings(server.database)}", flush=True)
         if args.overload:
             rate = 2 * float(result["turns_per_s"])
             over = asyncio.run(open_loop(url, args.seconds, rate, args.chat))

@@ -61,6 +61,7 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
                 phrase_with_model=settings.phrase_with_model,
                 concurrency=settings.model_concurrency,
                 phrase_wait_s=settings.phrase_wait_s,
+                turn_budget_s=settings.turn_budget_s,
             )
         else:
             language = Language(None)

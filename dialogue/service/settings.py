@@ -32,6 +32,9 @@ class Settings(BaseSettings):
     turn_threads: int = Field(default=4, ge=1, le=64)
     # How long a question's wording may wait for a busy model before the template is used.
     phrase_wait_s: float = Field(default=1.0, ge=0, le=60)
+    # Every turn answers within this, from the request's arrival: past it the question is worded
+    # by the template and the message read by grounding alone (the session log says which).
+    turn_budget_s: float = Field(default=1.5, gt=0, le=60)
     session_cache_size: int = Field(default=256, ge=1)
     # and at most this many belief cells in all (about 32 bytes each: 32M is about 1 GB)
     session_cache_cells: int = Field(default=32_000_000, ge=1)

@@ -1,8 +1,12 @@
 """Sessions: the event log of one conversation, the turns that extend it, and their manager.
 
 - `session`: events, the `Session` folded from them, and `SessionError`;
-- `turns`: one request (a placement, a correction, an answer, a chat message) as a `Turn`;
-- `language`: the `Language` that pairs a domain's parser and phrasing for a session;
+- `acts`: a chat message read once as a `DialogueAct` with its slots (`reference` finds the
+  objects named, relative places and values heard; `acts.toml` holds their words);
+- `turns`: one request (a placement, a correction, an answer, a chat message) as a `Turn`,
+  and what the robot says back (`wording`);
+- `language`: the `Language` that pairs a domain's parser and phrasing for a session, within a
+  turn's time budget (`budget`);
 - `manager`: the cache of live sessions over the event store, with per-session locks.
 """
 

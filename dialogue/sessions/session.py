@@ -107,6 +107,8 @@ class PendingQuestion:
     question: inf.Question
     text: str
     reasks: int = 0
+    # After "did you mean its material?": the features a "yes" would answer.
+    suggest: tuple[str, ...] = ()
 
 
 def belief_summary(belief: inf.Belief, top: int = 50) -> dict[str, Any]:
@@ -202,6 +204,7 @@ class Session:
                     self.pending.question,
                     self.pending.text,
                     self.pending.reasks + 1,
+                    tuple(p.get("suggest", ())),
                 )
             else:
                 self.pending = None

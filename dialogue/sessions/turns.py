@@ -3,6 +3,9 @@
 Every handler works on a copy of the session, applies the events it creates as it goes, and
 returns them with the robot's replies. The caller stores the events in one transaction and only
 then swaps the copy in, so a failed request changes nothing.
+
+A chat message is read once into a `DialogueAct` (`acts.read_message`) and then acted on once
+(`_act`); the events it creates record the act, its slots and how it was read.
 """
 
 from __future__ import annotations
@@ -12,19 +15,23 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import inference as inf
-from dialogue.parsing import AskConfirm, AskLocation, ParseContext, asked_for, to_answer
+from dialogue.parsing import ParsedAnswer, to_answer
 from dialogue.phrasing import reask_text
+from dialogue.sessions.acts import DialogueAct, candidate_json, read_message
+from dialogue.sessions.budget import TurnBudget
 from dialogue.sessions.language import Language
 from dialogue.sessions.session import (
     ConflictError,
     Event,
     NotFoundError,
+    PendingQuestion,
     Session,
     SessionError,
     answer_to_json,
     new_event,
     question_to_json,
 )
+from dialogue.sessions.wording import heard, is_plural, place, understood, which_object
 
 ReplyKind = Literal["proposal", "question", "reask", "ack", "done", "info"]
 
@@ -66,15 +73,21 @@ def observe(
     location: str | None,
     language: Language,
     text: str | None = None,
+    budget: TurnBudget | None = None,
 ) -> Turn:
     """A structured acceptance or correction of `obj` (the proposal, or an object placed before)."""
     turn = Turn(session.copy())
     _feedback(turn, kind, obj, location, text)
-    _after_feedback(turn, language)
+    _after_feedback(turn, language, budget or language.budget())
     return turn
 
 
-def observe_state(session: Session, placements: Mapping[str, str], language: Language) -> Turn:
+def observe_state(
+    session: Session,
+    placements: Mapping[str, str],
+    language: Language,
+    budget: TurnBudget | None = None,
+) -> Turn:
     """A full placement state: every object whose location differs is a correction; the
     proposed object, if left where the robot put it, is accepted."""
     s = session
@@ -94,7 +107,7 @@ def observe_state(session: Session, placements: Mapping[str, str], language: Lan
         obj = s.proposal[0]
         loc = placements[obj]
         _feedback(turn, "acceptance" if loc == s.proposal[1] else "correction", obj, loc, None)
-        _after_feedback(turn, language)
+        _after_feedback(turn, language, budget or language.budget())
     return turn
 
 
@@ -106,7 +119,14 @@ def require_object(session: Session, obj: str) -> None:
         raise NotFoundError(f"no object {obj!r} in this session's domain") from None
 
 
-def _feedback(turn: Turn, kind: str, obj: str, location: str | None, text: str | None) -> None:
+def _feedback(
+    turn: Turn,
+    kind: str,
+    obj: str,
+    location: str | None,
+    text: str | None,
+    act: dict[str, Any] | None = None,
+) -> None:
     s = turn.session
     require_object(s, obj)
     if s.pending is not None:
@@ -117,21 +137,24 @@ def _feedback(turn: Turn, kind: str, obj: str, location: str | None, text: str |
         robot = s.placements[obj]
     else:
         raise SessionError(f"{obj!r} has not been placed or proposed yet")
+    extra = {"act": act} if act is not None else {}
     if kind == "acceptance":
         if location is not None and location != robot:
             raise SessionError(f"acceptance of {obj!r} at {location!r}, but it is at {robot!r}")
-        turn.emit("accepted", {"object": obj, "location": robot, "text": text})
+        turn.emit("accepted", {"object": obj, "location": robot, "text": text, **extra})
         return
     if kind != "correction" or location is None:
         raise SessionError("an observation is an acceptance or a correction with a location")
     inf.answers.location_index(s.domain, location)
     if location == robot:
-        turn.emit("accepted", {"object": obj, "location": robot, "text": text})
+        turn.emit("accepted", {"object": obj, "location": robot, "text": text, **extra})
         return
-    turn.emit("corrected", {"object": obj, "robot": robot, "human": location, "text": text})
+    turn.emit(
+        "corrected", {"object": obj, "robot": robot, "human": location, "text": text, **extra}
+    )
 
 
-def _after_feedback(turn: Turn, language: Language) -> None:
+def _after_feedback(turn: Turn, language: Language, budget: TurnBudget) -> None:
     s = turn.session
     last = turn.events[-1] if turn.events else None
     if last is None or last.type not in ("accepted", "corrected"):
@@ -139,8 +162,9 @@ def _after_feedback(turn: Turn, language: Language) -> None:
     obj = last.payload["object"]
     moment: inf.policy.Moment = "correction" if last.type == "corrected" else "acceptance"
     if last.type == "corrected":
-        label = s.domain.location(last.payload["human"]).label
-        turn.replies.append(Reply("ack", f"Got it: the {obj} goes on the {label}."))
+        verb = "go" if is_plural(obj) else "goes"
+        where = place(s.domain, last.payload["human"])
+        turn.replies.append(Reply("ack", f"Got it: the {obj} {verb} {where}."))
     else:
         turn.replies.append(Reply("ack", f"Great, the {obj} stays there."))
     policy = s.settings.make_policy()
@@ -152,7 +176,7 @@ def _after_feedback(turn: Turn, language: Language) -> None:
         _propose_next(turn)
         return
     gain = next(q.gain for q in ranked if q.question == question)
-    phrased = language.phrase(question, s.domain, seed=s.seq)
+    phrased = language.phrase(question, s.domain, seed=s.seq, budget=budget)
     event = turn.emit(
         "asked",
         {
@@ -174,11 +198,10 @@ def _propose_next(turn: Turn) -> None:
         return
     location = s.belief.best_location(obj)
     turn.emit("proposed", {"object": obj, "location": location})
-    label = s.domain.location(location).label
     turn.replies.append(
         Reply(
             "proposal",
-            f"I'll put the {obj} on the {label}. Is that right?",
+            f"I'll put the {obj} {place(s.domain, location)}. Is that right?",
             proposal=(obj, location),
         )
     )
@@ -187,7 +210,12 @@ def _propose_next(turn: Turn) -> None:
 # ---------------------------------------------------------------- answers
 
 
-def answer_structured(session: Session, value: inf.AnswerValue | None, language: Language) -> Turn:
+def answer_structured(
+    session: Session,
+    value: inf.AnswerValue | None,
+    language: Language,
+    budget: TurnBudget | None = None,
+) -> Turn:
     turn = Turn(session.copy())
     pending = _pending(turn.session)
     try:
@@ -209,60 +237,20 @@ def answer_structured(session: Session, value: inf.AnswerValue | None, language:
             "unclear": False,
         },
     )
-    turn.replies.append(Reply("ack", "Thanks, that helps."))
+    turn.replies.append(Reply("ack", understood(pending.question, value, turn.session.domain)))
     _propose_next(turn)
     return turn
 
 
-def answer_text(session: Session, text: str, language: Language) -> Turn:
-    turn = Turn(session.copy())
-    s = turn.session
-    pending = _pending(s)
-    obj = s.domain.object(pending.question.object)
-    asked = asked_for(pending.question, s.domain, pending.text)
-    parsed = language.parse(text, asked, ParseContext.from_domain(s.domain, obj))
-    parse_json = {
-        "value": inf.codec.answer_value_to_json(parsed.value),
-        "probabilities": [[inf.codec.answer_value_to_json(v), p] for v, p in parsed.probabilities],
-    }
-    if parsed.unclear:
-        reask = pending.reasks < s.settings.max_reasks
-        turn.emit(
-            "answered",
-            {
-                "question_seq": pending.seq,
-                "text": text,
-                "parse": parse_json,
-                "evidence": {"value": None},
-                "unclear": True,
-                "reask": reask,
-            },
-        )
-        if reask:
-            turn.replies.append(
-                Reply("reask", reask_text(pending.question, s.domain), question_seq=pending.seq)
-            )
-        else:
-            turn.replies.append(Reply("info", "Let's move on; I'll learn from what you do."))
-            _propose_next(turn)
-        return turn
-    answer = to_answer(parsed, pending.question)
-    turn.emit(
-        "answered",
-        {
-            "question_seq": pending.seq,
-            "text": text,
-            "parse": parse_json,
-            "evidence": answer_to_json(answer),
-            "unclear": False,
-        },
-    )
-    turn.replies.append(Reply("ack", "Thanks, that helps."))
-    _propose_next(turn)
-    return turn
+def answer_text(
+    session: Session, text: str, language: Language, budget: TurnBudget | None = None
+) -> Turn:
+    """Free text while a question is pending (409 otherwise): read and acted on as in `chat`."""
+    _pending(session)
+    return chat(session, text, language, budget)
 
 
-def _pending(session: Session) -> Any:
+def _pending(session: Session) -> PendingQuestion:
     if session.pending is None:
         raise ConflictError("no question is pending")
     return session.pending
@@ -271,43 +259,215 @@ def _pending(session: Session) -> Any:
 # ---------------------------------------------------------------- free-text chat
 
 
-def chat(session: Session, text: str, language: Language) -> Turn:
-    """A chat message: an answer while a question is pending, else feedback on the proposal."""
-    if session.pending is not None:
-        return answer_text(session, text, language)
-    if session.proposal is None:
+def chat(session: Session, text: str, language: Language, budget: TurnBudget | None = None) -> Turn:
+    """A chat message: read once as a dialogue act, then acted on."""
+    budget = budget or language.budget()
+    if session.pending is None and session.proposal is None:
         turn = Turn(session.copy())
         turn.replies.append(Reply("done", "All objects are placed. Thank you!"))
         return turn
-    obj, robot = session.proposal
-    s = session
-    context = ParseContext.from_domain(s.domain, s.domain.object(obj))
-    locations = tuple((loc.id, loc.label) for loc in s.domain.locations)
-    where = language.parse(text, AskLocation(locations), context)
-    if where.value is not None:
-        kind = "acceptance" if where.value == robot else "correction"
-        return observe(s, kind, obj, str(where.value), language, text=text)
-    if not session.awaiting_location:
-        label = s.domain.location(robot).label
-        verdict = language.parse(text, AskConfirm(f"Is the {obj} right on the {label}?"), context)
-        if verdict.value == "yes":
-            return observe(s, "acceptance", obj, robot, language, text=text)
-        if verdict.value == "no":
-            turn = Turn(s.copy())
-            turn.emit("said", {"text": text, "meaning": "rejected", "awaiting_location": True})
-            turn.replies.append(Reply("question", f"Where should the {obj} go instead?"))
-            return turn
-    turn = Turn(s.copy())
-    turn.emit(
-        "said", {"text": text, "meaning": "unclear", "awaiting_location": session.awaiting_location}
+    act = read_message(session, text, language, budget)
+    turn = Turn(session.copy())
+    if turn.session.pending is not None:
+        _act_on_question(turn, turn.session.pending, act, language, budget)
+    else:
+        _act_on_proposal(turn, act, language, budget)
+    return turn
+
+
+def _act_on_question(
+    turn: Turn, pending: PendingQuestion, act: DialogueAct, language: Language, budget: TurnBudget
+) -> None:
+    s = turn.session
+    trace = act.trace()
+    if act.kind == "correction":
+        if act.object is None or act.location is None:
+            _ask_which_or_where(turn, act, trace)
+            return
+        # The person moved on to another object: the question ends without evidence.
+        _answered(turn, pending, act.text, None, {"value": None}, trace, unclear=True)
+        _feedback(turn, "correction", act.object, act.location, act.text, trace)
+        _after_feedback(turn, language, budget)
+        return
+    if act.kind == "unsure":
+        _answered(turn, pending, act.text, act.answer, {"value": None}, trace, unsure=True)
+        turn.replies.append(Reply("ack", understood(pending.question, None, s.domain)))
+        _propose_next(turn)
+        return
+    if act.kind == "question":
+        turn.emit("said", {"text": act.text, "meaning": "question", "act": trace})
+        why = f"I'm asking so I can tell where things like the {pending.question.object} go. "
+        text = (why if act.why else "") + pending.text
+        turn.replies.append(Reply("reask", text, question_seq=pending.seq))
+        return
+    if act.kind == "answer" and act.answer is not None and act.heard is None:
+        answer = to_answer(act.answer, pending.question)
+        _answered(turn, pending, act.text, act.answer, answer_to_json(answer), trace)
+        turn.replies.append(Reply("ack", understood(pending.question, answer.value, s.domain)))
+        _propose_next(turn)
+        return
+    # Unclear: nothing read, or a value the object does not have. Asked again a few times.
+    reask = pending.reasks < s.settings.max_reasks
+    suggest = list(act.suggest) if reask and act.heard is not None else []
+    _answered(
+        turn,
+        pending,
+        act.text,
+        act.answer,
+        {"value": None},
+        trace,
+        unclear=True,
+        reask=reask,
+        suggest=suggest,
     )
+    if reask:
+        again = (
+            heard(pending.question.object, act.heard, act.suggest)
+            if act.heard is not None
+            else reask_text(pending.question, s.domain)
+        )
+        turn.replies.append(Reply("reask", again, question_seq=pending.seq))
+    else:
+        turn.replies.append(Reply("info", "Let's move on; I'll learn from what you do."))
+        _propose_next(turn)
+
+
+def _answered(
+    turn: Turn,
+    pending: PendingQuestion,
+    text: str,
+    parsed: ParsedAnswer | None,
+    evidence: dict[str, Any],
+    act: dict[str, Any],
+    *,
+    unclear: bool = False,
+    unsure: bool = False,
+    reask: bool = False,
+    suggest: list[str] | None = None,
+) -> None:
+    payload: dict[str, Any] = {
+        "question_seq": pending.seq,
+        "text": text,
+        "parse": _parse_json(parsed),
+        "evidence": evidence,
+        "unclear": unclear,
+        "act": act,
+    }
+    if unclear:
+        payload["reask"] = reask
+    if unsure:
+        payload["unsure"] = True
+    if suggest:
+        payload["suggest"] = suggest
+    turn.emit("answered", payload)
+
+
+def _parse_json(parsed: ParsedAnswer | None) -> dict[str, Any] | None:
+    if parsed is None:
+        return None
+    return {
+        "value": candidate_json(parsed.value),
+        "probabilities": [[candidate_json(v), p] for v, p in parsed.probabilities],
+    }
+
+
+def _act_on_proposal(turn: Turn, act: DialogueAct, language: Language, budget: TurnBudget) -> None:
+    s = turn.session
+    if s.proposal is None:  # checked by `chat`
+        raise ConflictError("nothing is proposed")
+    obj, robot = s.proposal
+    trace = act.trace()
+    if act.kind == "acceptance" and act.object is not None:
+        _feedback(turn, "acceptance", act.object, act.location, act.text, trace)
+        _after_feedback(turn, language, budget)
+        return
+    if act.kind == "correction":
+        if act.object is None or act.location is None:
+            _ask_which_or_where(turn, act, trace)
+            return
+        _feedback(turn, "correction", act.object, act.location, act.text, trace)
+        _after_feedback(turn, language, budget)
+        return
     labels = ", ".join(loc.label for loc in s.domain.locations)
+    if act.kind == "question":
+        turn.emit(
+            "said",
+            {
+                "text": act.text,
+                "meaning": "question",
+                "awaiting_location": s.awaiting_location,
+                "act": trace,
+            },
+        )
+        because = "That is where I expect things like it to go. " if act.why else ""
+        turn.replies.append(
+            Reply(
+                "reask",
+                f"{because}Should the {obj} stay {place(s.domain, robot)}, or go somewhere "
+                f"else ({labels})?",
+            )
+        )
+        return
+    turn.emit(
+        "said",
+        {
+            "text": act.text,
+            "meaning": "unclear",
+            "awaiting_location": s.awaiting_location,
+            "act": trace,
+        },
+    )
+    if act.object is not None and act.object != obj:
+        turn.replies.append(
+            Reply(
+                "reask",
+                f"Where should the {act.object} go? Say it with the place, like "
+                f'"the {act.object} goes {place(s.domain, s.domain.locations[0].id)}".',
+            )
+        )
+        return
     turn.replies.append(
         Reply(
             "reask",
-            f"Sorry, I didn't catch that. Should the {obj} stay on "
-            f"the {s.domain.location(robot).label}, or go somewhere "
-            f"else ({labels})?",
+            f"Sorry, I didn't catch that. Should the {obj} stay {place(s.domain, robot)}, or go "
+            f"somewhere else ({labels})?",
         )
     )
-    return turn
+
+
+def _ask_which_or_where(turn: Turn, act: DialogueAct, trace: dict[str, Any]) -> None:
+    """A correction without an object it can apply to, or without a place: asked, not guessed."""
+    s = turn.session
+    proposal = s.proposal[0] if s.proposal is not None and s.pending is None else None
+    if act.object is None:
+        turn.emit(
+            "said",
+            {"text": act.text, "meaning": "which object", "awaiting_location": False, "act": trace},
+        )
+        turn.replies.append(Reply("question", which_object(act.candidates, act.named)))
+        return
+    awaiting = act.object == proposal
+    turn.emit(
+        "said",
+        {
+            "text": act.text,
+            "meaning": "rejected" if awaiting else "where",
+            "awaiting_location": awaiting,
+            "act": trace,
+        },
+    )
+    if act.relative is not None:
+        start = s.domain.location(act.relative.start).label
+        lead = f'I can\'t find a place "{act.relative.phrase}" from the {start}. '
+    else:
+        lead = ""
+    if awaiting:
+        turn.replies.append(Reply("question", f"{lead}Where should the {act.object} go instead?"))
+    else:
+        turn.replies.append(
+            Reply(
+                "question",
+                f"{lead}Where should the {act.object} go? Please say it with the place, like "
+                f'"the {act.object} goes {place(s.domain, s.domain.locations[0].id)}".',
+            )
+        )

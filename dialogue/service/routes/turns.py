@@ -6,6 +6,7 @@ transaction) and answers with the rendered turn.
 
 from __future__ import annotations
 
+import time
 from typing import Annotated
 
 from fastapi import APIRouter, Body, Response
@@ -45,8 +46,10 @@ async def post_message(
     caller: PrincipalDep,
     idem: IdempotencyDep,
 ) -> Response:
+    started = time.monotonic()  # the turn's budget counts from the request's arrival
+
     def apply(s: Session, lang: Language) -> turns.Turn:
-        return turns.chat(s, body.text, lang)
+        return turns.chat(s, body.text, lang, lang.budget(started))
 
     return await run_turn(manager, session_id, caller, idem, apply, reads_text=True)
 
@@ -59,11 +62,14 @@ async def post_observation(
     caller: PrincipalDep,
     idem: IdempotencyDep,
 ) -> Response:
+    started = time.monotonic()
+
     def apply(s: Session, lang: Language) -> turns.Turn:
+        budget = lang.budget(started)
         if isinstance(body, schemas.StateIn):
-            return turns.observe_state(s, body.placements, lang)
+            return turns.observe_state(s, body.placements, lang, budget)
         location = body.location if isinstance(body, schemas.CorrectionIn) else None
-        return turns.observe(s, body.kind, body.object, location, lang)
+        return turns.observe(s, body.kind, body.object, location, lang, budget=budget)
 
     return await run_turn(manager, session_id, caller, idem, apply)
 
@@ -76,9 +82,11 @@ async def post_answer(
     caller: PrincipalDep,
     idem: IdempotencyDep,
 ) -> Response:
+    started = time.monotonic()
+
     def apply(s: Session, lang: Language) -> turns.Turn:
         if body.text is not None:
-            return turns.answer_text(s, body.text, lang)
+            return turns.answer_text(s, body.text, lang, lang.budget(started))
         value: inf.AnswerValue | None
         if body.features is not None:
             value = frozenset(body.features)

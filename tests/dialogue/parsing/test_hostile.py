@@ -91,7 +91,8 @@ def test_no_answer_makes_a_hypothesis_certain(language, domain_name):
         turn = turns.answer_text(base, case["answer"][:2000], language)
         p = turn.session.belief.posterior_array
         assert np.all(p > 0) and np.all(p < 1)
-        assert turn.events[0].type == "answered"
+        # an answer, or a question back / a correction needing which object ("said")
+        assert turn.events[0].type in ("answered", "said")
         proposal_session = turns.begin(
             Session.replay(
                 "cd" * 16, [creation_event(base.domain, SessionSettings(policy="never"))]

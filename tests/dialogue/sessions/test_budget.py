@@ -1,0 +1,156 @@
+"""A turn's budget: past it, the wording is the template and the reading grounding alone, and the
+log says which. A model whose calls block until released makes "busy" and "slow" exact, so
+nothing here depends on the machine's speed (the latencies are measured by evals.load_test)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import pytest
+
+import inference as inf
+from dialogue.model.fake import FakeLanguageModel
+from dialogue.parsing import AskConfirm, ParseContext
+from dialogue.sessions import turns
+from dialogue.sessions.budget import RESERVE_S, TurnBudget
+from dialogue.sessions.language import Language
+from tests.dialogue.sessions.conftest import new_session
+
+DOMAIN = inf.load_domain("dishwasher")
+CUP = DOMAIN.object("yellow glass cup")
+CONTEXT = ParseContext.from_domain(DOMAIN, CUP)
+ASKED = AskConfirm("I'll put the yellow glass cup on the top rack, left. Is that right?")
+UNSURE = "I reckon that works"  # grounding finds neither yes nor no: the model is asked
+
+
+class HeldModel(FakeLanguageModel):
+    """Each call waits until `release` is set (at most 30 s); `entered` tells a call waits."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.entered = threading.Event()
+        self.release = threading.Event()
+
+    def _hold(self) -> None:
+        self.entered.set()
+        if not self.release.wait(timeout=30):
+            raise TimeoutError("the test never released the model")
+
+    def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
+        self._hold()
+        return super().score(prefix, prompt, continuations)
+
+    def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
+        self._hold()
+        return super().generate(prefix, prompt, **kwargs)
+
+
+def test_a_spent_budget_reads_by_grounding_and_says_so():
+    model = HeldModel()
+    language = Language(model, turn_budget_s=2.0)
+    spent = TurnBudget(2.0, time.monotonic() - 2.0)
+    reading = language.read(UNSURE, ASKED, CONTEXT, spent)
+    assert reading.by == "grounding" and "budget" in reading.reason
+    assert not model.entered.is_set()  # the model was never asked
+
+
+def test_a_busy_model_is_waited_for_only_while_a_reading_could_still_finish():
+    model = HeldModel()
+    language = Language(model, turn_budget_s=1.0)
+    holder = threading.Thread(target=language.read, args=(UNSURE, ASKED, CONTEXT))
+    holder.start()
+    try:
+        assert model.entered.wait(timeout=10)
+        started = time.monotonic()
+        reading = language.read(UNSURE, ASKED, CONTEXT, language.budget(started))
+        waited = time.monotonic() - started
+    finally:
+        model.release.set()
+        holder.join(timeout=30)
+    assert reading.by == "grounding" and "busy" in reading.reason
+    # It waited for the slot, but not past what a reading could still use (and never 30 s).
+    assert waited < 1.0 - RESERVE_S
+
+
+def test_with_time_left_the_model_reads_and_its_time_is_learnt():
+    model = HeldModel()
+    model.release.set()
+    language = Language(model, turn_budget_s=5.0)
+    reading = language.read(UNSURE, ASKED, CONTEXT)
+    assert reading.by == "model" and model.entered.is_set()
+    assert language.read("yes", ASKED, CONTEXT).reason == "grounding was sure"
+
+
+def test_a_question_is_worded_by_the_template_once_the_budget_is_spent():
+    model = HeldModel()
+    model.release.set()
+    language = Language(model, turn_budget_s=2.0)
+    question = inf.FeatureQuestion(CUP.name, ("color", "material", "type"))
+    phrased = language.phrase(question, DOMAIN, 0, TurnBudget(2.0, time.monotonic() - 1.9))
+    assert phrased.path == "template" and "budget" in phrased.reason
+    assert not model.entered.is_set()
+
+
+def held(language: Language, model: HeldModel, work: Any) -> Any:
+    """`work()` while another request holds the model."""
+    holder = threading.Thread(target=language.read, args=(UNSURE, ASKED, CONTEXT))
+    holder.start()
+    try:
+        assert model.entered.wait(timeout=10)
+        return work()
+    finally:
+        model.release.set()
+        holder.join(timeout=30)
+
+
+def test_a_chat_turn_words_its_question_by_template_when_the_model_is_held():
+    model = HeldModel()
+    language = Language(model, turn_budget_s=0.9)
+    session = new_session(policy="always")
+    turn = held(language, model, lambda: turns.chat(session, "the top rack, right", language))
+    by_type = {e.type: e.payload for e in turn.events}
+    assert by_type["corrected"]["act"]["read"]["reason"] == "grounding was sure"
+    assert by_type["asked"]["path"] == "template"
+    assert "budget" in by_type["asked"]["reason"] or "busy" in by_type["asked"]["reason"]
+
+
+def test_a_chat_turn_does_not_guess_when_grounding_stands_in_for_a_held_model():
+    """ "somewhere up top" is the top rack's left or right: the model would say which; without
+    it the robot asks again rather than pick one, and the log says why."""
+    model = HeldModel()
+    language = Language(model, turn_budget_s=0.9)
+    session = new_session()
+    text = "on the right I guess"
+    turn = held(language, model, lambda: turns.chat(session, text, language))
+    assert [e.type for e in turn.events] == ["said"]
+    read = turn.events[0].payload["act"]["read"]
+    assert read["by"] == "grounding" and "busy" in read["reason"]
+    assert turn.replies[0].kind == "reask" and turn.session.placements == {}
+    # With the model free, the same message is read by it.
+    model.release.set()
+    turn = turns.chat(session, text, language)
+    assert turn.events[0].payload["act"]["read"]["by"] == "model"
+
+
+@pytest.mark.parametrize("seconds", [0.0, -1.0])
+def test_a_budget_must_be_positive(seconds):
+    with pytest.raises(ValueError, match="budget must be positive"):
+        TurnBudget(seconds, 0.0)
+    with pytest.raises(ValueError, match="turn_budget_s must be positive"):
+        Language(None, turn_budget_s=seconds)
+
+
+def test_a_slow_model_is_skipped_and_tried_again_once_its_time_has_relaxed():
+    model = HeldModel()
+    model.release.set()
+    language = Language(model, turn_budget_s=1.5)
+    # As if the last reading took 5 s (a loaded machine): no reading can finish in 1.5 s.
+    language._read_estimate_s, language._estimated_at = 5.0, time.monotonic()
+    assert language.read(UNSURE, ASKED, CONTEXT).by == "grounding"
+    assert not model.entered.is_set()
+    # A minute later the estimate has relaxed (half-life 10 s), and the model is asked again.
+    language._estimated_at -= 60.0
+    assert language.read_estimate_s() < 0.6
+    assert language.read(UNSURE, ASKED, CONTEXT).by == "model"
