@@ -164,7 +164,10 @@ def _while_asked(
         return correction
     asked = asked_for(question, domain, pending.text)
     context = _context(domain, question.object)
-    if says_any(tokens, vocabulary().unsure):
+    unsure = vocabulary().unsure
+    if tokens in unsure:  # the whole message: "not sure", "skip", "pass"
+        return DialogueAct("unsure", text, object=question.object)
+    if says_any(tokens, unsure):  # "I don't know, maybe the colour" is an answer
         g = ground(text, asked, context)
         value = make_parsed(asked, g.probs).value
         if "no-evidence" in g.flags or value is None or value == "unsure":

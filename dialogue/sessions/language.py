@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypeVar
 
 from dialogue.model.seam import LanguageModel
 from dialogue.parsing import (
@@ -29,6 +31,7 @@ from inference.domain import Domain
 from inference.evidence import Question
 
 ReadBy = Literal["grounding", "model"]
+T = TypeVar("T")
 
 # The model's time to word a question (sampling stops there) and the least worth starting.
 PHRASE_TIME_S = 0.9
@@ -99,6 +102,8 @@ class Language:
         # when it can finish within the budget.
         self._read_estimate_s = FIRST_READ_ESTIMATE_S
         self._estimated_at = time.monotonic()
+        # The model's calls run here, so a turn can stop waiting for one at its budget.
+        self._pool = ThreadPoolExecutor(max_workers=concurrency, thread_name_prefix="model")
 
     @property
     def name(self) -> str:
@@ -124,19 +129,26 @@ class Language:
         if not self._slots.acquire(timeout=wait):
             reason = f"the model was busy for {wait:.2g} s: phrasing by template"
             return _template(question, domain, reason)
-        try:
-            seconds = min(PHRASE_TIME_S, budget.left_s())
-            if seconds < MIN_PHRASE_S:
-                reason = (
-                    f"the turn's budget of {budget.total_s:g} s was spent waiting for the model: "
-                    "phrasing by template"
-                )
-                return _template(question, domain, reason)
-            return phrase_question(
-                question, domain, self.model, rng_seed=seed, time_budget_s=seconds
-            )
-        finally:
+        seconds = min(PHRASE_TIME_S, budget.left_s())
+        if seconds < MIN_PHRASE_S:
             self._slots.release()
+            reason = (
+                f"the turn's budget of {budget.total_s:g} s was spent waiting for the model: "
+                "phrasing by template"
+            )
+            return _template(question, domain, reason)
+        model = self.model
+        future = self._in_slot(
+            lambda: phrase_question(question, domain, model, rng_seed=seed, time_budget_s=seconds)
+        )
+        try:
+            return future.result(timeout=max(budget.left_s(), 0.0))
+        except TimeoutError:
+            reason = (
+                f"the model did not finish within the turn's budget of {budget.total_s:g} s: "
+                "phrasing by template"
+            )
+            return _template(question, domain, reason)
 
     # ---------------------------------------------------------------- reading
 
@@ -159,15 +171,37 @@ class Language:
         if not self._slots.acquire(timeout=wait):
             reason = f"the model was busy past the turn's budget ({wait:.2g} s): grounding only"
             return self._by_grounding(text, asked, context, reason, started, fallback=True)
-        try:
+        parser = self._parser
+
+        def timed() -> ParsedAnswer:
             began = time.monotonic()
-            parsed = self._parser.parse(text, asked, context)
-            took = time.monotonic() - began
-        finally:
-            self._slots.release()
-        self._read_estimate_s = 0.7 * self.read_estimate_s() + 0.3 * took
-        self._estimated_at = time.monotonic()
+            parsed = parser.parse(text, asked, context)
+            self._read_estimate_s = 0.7 * self.read_estimate_s() + 0.3 * (time.monotonic() - began)
+            self._estimated_at = time.monotonic()
+            return parsed
+
+        future = self._in_slot(timed)
+        try:
+            parsed = future.result(timeout=max(budget.left_s(), 0.0))
+        except TimeoutError:
+            reason = (
+                f"the model did not finish within the turn's budget of {budget.total_s:g} s: "
+                "grounding only"
+            )
+            return self._by_grounding(text, asked, context, reason, started, fallback=True)
         return Reading(parsed, "model", "grounding was unsure", time.monotonic() - started)
+
+    def _in_slot(self, work: Callable[[], T]) -> Future[T]:
+        """Run `work` on the model's own thread, releasing the slot (acquired by the caller)
+        when it is done: a turn waits for it only within its budget, and a call that outlives
+        the budget finishes there, its result unused (a model call cannot be cut short)."""
+        try:
+            future = self._pool.submit(work)
+        except BaseException:
+            self._slots.release()
+            raise
+        future.add_done_callback(lambda _: self._slots.release())
+        return future
 
     def read_estimate_s(self) -> float:
         """How long a model reading is expected to take now (see ESTIMATE_HALF_LIFE_S)."""

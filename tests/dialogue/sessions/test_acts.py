@@ -75,7 +75,8 @@ def test_an_answer_about_values_is_not_a_correction_of_objects_with_them():
 
 
 @pytest.mark.parametrize(
-    "text", ["I don't know", "dunno really", "not sure", "no idea", "I'm not sure", "skip"]
+    "text",
+    ["I don't know", "dunno really", "not sure", "no idea", "I'm not sure", "skip", "pass"],
 )
 def test_not_knowing_is_unsure(text):
     session = with_question(inf.FeatureQuestion(CUP, ("color", "material", "type")))

@@ -154,3 +154,18 @@ def test_a_slow_model_is_skipped_and_tried_again_once_its_time_has_relaxed():
     language._estimated_at -= 60.0
     assert language.read_estimate_s() < 0.6
     assert language.read(UNSURE, ASKED, CONTEXT).by == "model"
+
+
+def test_a_model_call_that_outlives_the_budget_is_not_waited_for():
+    """The model cannot be cut short: the turn answers by grounding at its budget, and the call
+    finishes on the model's thread and frees the model then."""
+    model = HeldModel()
+    language = Language(model, turn_budget_s=1.0)
+    started = time.monotonic()
+    reading = language.read(UNSURE, ASKED, CONTEXT, language.budget(started))
+    waited = time.monotonic() - started
+    assert model.entered.is_set()  # it was asked
+    assert reading.by == "grounding" and "did not finish" in reading.reason
+    assert waited < 1.0  # not the 30 s the held call would take
+    model.release.set()
+    assert language.read(UNSURE, ASKED, CONTEXT).by == "model"
