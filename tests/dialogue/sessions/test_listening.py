@@ -130,3 +130,23 @@ def test_a_chat_log_replays_to_the_same_belief():
     again = Session.replay("ab" * 16, [created, *events])
     assert again.last_belief == session.last_belief
     assert again.placements == session.placements
+
+
+def test_no_question_reads_as_if_the_robot_had_not_seen_the_move():
+    """The issue's case: right after a red bowl went to the bottom rack, no "do red items go on
+    the top rack?"; every hypothesis the robot may ask names a place holding the bottom rack,
+    left, and is still open."""
+    session = new_session(policy="always", order=(BOWL, "red glass cup", CUP, PLATE))
+    assert session.proposal is not None and session.proposal[0] == BOWL
+    robot = session.proposal[1]
+    moved = turns.observe(
+        session, "correction" if robot != "Q3" else "acceptance", BOWL, "Q3", GROUNDING
+    ).session
+    ranked = moved.ranked_questions(BOWL, after_feedback=True)
+    hypotheses = [s.question for s in ranked if isinstance(s.question, inf.HypothesisQuestion)]
+    assert hypotheses  # "do red items go on the bottom rack?" is still asked about
+    assert all("Q3" in q.locations for q in hypotheses)
+    assert all(any(n not in moved.placements for n in q.covers) for q in hypotheses)
+    targets = {(q.condition, q.target) for q in hypotheses}
+    assert ((("color", "red"),), "bottom rack") in targets
+    assert ((("color", "red"),), "top rack") not in targets
