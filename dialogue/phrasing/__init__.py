@@ -22,6 +22,7 @@ from dialogue.phrasing._places import (
     place_phrase,
     places_list,
     spoken_list,
+    target_phrase,
 )
 from dialogue.phrasing._prompt import (
     Candidate,
@@ -47,6 +48,7 @@ __all__ = [
     "place_phrase",
     "places_list",
     "spoken_list",
+    "target_phrase",
     "phrase_prompt",
     "phrase_question",
     "reask_text",

@@ -118,6 +118,12 @@ BAD = [
     (("hypotheses",), [], "hypotheses", "must be an object, got an array []"),
     (("locations", 0, "in"), 7, "locations[0].in", "must be a non-empty string, got a number 7"),
     (("locations", 0, "in"), "in the basket", "locations[0].in", "lacks ['place', '0'] of"),
+    (("layout",), {"rows": [["L0", "L9"]]}, "layout.rows[0][1]", "unknown location 'L9'"),
+    (("layout",), {"rows": [["L0"], ["L0"]]}, "layout.rows[1][0]", "'L0' appears twice"),
+    (("layout",), {"rows": [["L0"], []]}, "layout.rows[1]", "non-empty list of location ids"),
+    (("layout",), {"order": ["L1"]}, "layout.order", "at least 2 location ids"),
+    (("layout",), {"order": ["L0", "L1"], "rows": [["L0"]]}, "layout", "exactly one of"),
+    (("layout",), {"grid": [["L0"]]}, "layout.grid", "unknown key 'grid'"),
 ]
 
 
