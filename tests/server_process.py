@@ -36,8 +36,10 @@ class ServerProcess:
         log: Path | None = None,
         ready_path: str = "/ready",
         log_level: str = "warning",
+        extra_args: tuple[str, ...] = (),
     ) -> None:
         self.database = database
+        self.extra_args = extra_args
         self.model = model
         self.port = port or free_port()
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -76,6 +78,7 @@ class ServerProcess:
             args.append("--no-model")
         if self.workers > 1:
             args += ["--workers", str(self.workers)]
+        args += self.extra_args
         started = time.perf_counter()
         log_path = self.log_path
         with log_path.open("ab") as log:

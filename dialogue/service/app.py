@@ -66,14 +66,15 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
                 process.wait_ready()
                 model = process
             else:
-                from dialogue.model.transformers_backend import load_model
+                from dialogue.model.transformers_backend import load_serving_model
 
-                model = load_model(threads=settings.model_threads)
+                model = load_serving_model(threads=settings.model_threads)
             language = Language(
-                MeteredModel(model, app.state.turn_metrics),
+                MeteredModel(model),
                 phrase_with_model=settings.phrase_with_model,
                 concurrency=settings.model_concurrency,
                 phrase_wait_s=settings.phrase_wait_s,
+                turn_budget_s=settings.turn_budget_s,
             )
         else:
             language = Language(None)
@@ -104,7 +105,8 @@ def served_domains(paths: list[Path]) -> dict[str, inf.Domain]:
         try:
             domains[name] = inf.load_domain(file)
         except inf.DomainError as exc:
-            raise ConfigurationError(f"domain file {str(file)!r}: {exc.problem}") from exc
+            where = f"at {exc.path}: " if exc.path else ""
+            raise ConfigurationError(f"domain file {str(file)!r}: {where}{exc.problem}") from exc
     return domains
 
 

@@ -3,7 +3,7 @@
 - requests and their latency by route (the path template, never a session id), method and
   status;
 - turns stored, by kind (structured or free text), and the parse path of free-text turns
-  (grounding alone, or the model);
+  (grounding alone, or the model, as the turn's events record it);
 - sequence-conflict retries inside the server, and the conflicts that still reached a client;
 - requests shed with 503, by their error code;
 - the model queue (free-text requests in this process waiting for or in the model) and the
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 import time
 from collections.abc import Sequence
 
@@ -35,6 +34,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from dialogue.model.seam import Generation, LanguageModel
 from dialogue.service.logs import access_log
+from dialogue.sessions.session import Event
 
 REQUESTS = Counter("clarify_requests", "HTTP requests answered", ["route", "method", "status"])
 LATENCY = Histogram(
@@ -79,20 +79,18 @@ def exposition() -> tuple[bytes, str]:
 
 
 class TurnMetrics:
-    """The session manager's observer: counts turns, conflicts, the text queue and, per
-    free-text turn, whether the model read it (a `score` call in the turn's thread)."""
+    """The session manager's observer: counts turns, conflicts and the text queue, and the
+    parse path of each free-text turn as its events record it (`act.read.by`)."""
 
-    def __init__(self) -> None:
-        self._local = threading.local()
-
-    def turn_started(self, reads_text: bool) -> None:
-        self._local.scores = 0
-
-    def turn_done(self, reads_text: bool) -> None:
+    def turn_done(self, reads_text: bool, events: Sequence[Event]) -> None:
         TURNS.labels(kind="text" if reads_text else "structured").inc()
         if reads_text:
-            path = "model" if getattr(self._local, "scores", 0) else "grounding"
-            PARSE_PATH.labels(path=path).inc()
+            for event in events:
+                act = event.payload.get("act")
+                read = act.get("read") if isinstance(act, dict) else None
+                if isinstance(read, dict) and read.get("by") in ("grounding", "model"):
+                    PARSE_PATH.labels(path=read["by"]).inc()
+                    return
 
     def conflict_retry(self) -> None:
         CONFLICT_RETRIES.inc()
@@ -103,25 +101,29 @@ class TurnMetrics:
     def text_queue(self, depth: int) -> None:
         MODEL_QUEUE.set(depth)
 
-    def scored(self) -> None:
-        self._local.scores = getattr(self._local, "scores", 0) + 1
-
 
 class MeteredModel:
-    """A `LanguageModel` that times each call and tells `metrics` when the model scored."""
+    """A `LanguageModel` that times each call."""
 
-    def __init__(self, model: LanguageModel, metrics: TurnMetrics) -> None:
+    def __init__(self, model: LanguageModel) -> None:
         self.model = model
-        self.metrics = metrics
         self.name = model.name
 
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
-        self.metrics.scored()
         started = time.perf_counter()
         try:
             return self.model.score(prefix, prompt, continuations)
         finally:
             MODEL_CALLS.labels(call="score").observe(time.perf_counter() - started)
+
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        started = time.perf_counter()
+        try:
+            return self.model.classify(prefix, segments, choices)
+        finally:
+            MODEL_CALLS.labels(call="classify").observe(time.perf_counter() - started)
 
     def generate(
         self,

@@ -29,7 +29,7 @@ import threading
 import time
 import uuid
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Callable, Mapping
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from contextlib import asynccontextmanager
 from typing import Any, Protocol
 
@@ -80,13 +80,11 @@ class BusyError(UnavailableError):
 
 
 class TurnObserver(Protocol):
-    """What the manager reports as it goes (the service counts it for /metrics). The turn
-    hooks run in the turn's worker thread, so an observer can tie per-thread model calls to
-    the turn that made them."""
+    """What the manager reports as it goes (the service counts it for /metrics): each turn
+    stored with its events, each write computed again after losing a race, each one that still
+    lost, and the number of free-text requests waiting for or in the model."""
 
-    def turn_started(self, reads_text: bool) -> None: ...
-
-    def turn_done(self, reads_text: bool) -> None: ...
+    def turn_done(self, reads_text: bool, events: Sequence[Event]) -> None: ...
 
     def conflict_retry(self) -> None: ...
 
@@ -96,10 +94,7 @@ class TurnObserver(Protocol):
 
 
 class NoObserver:
-    def turn_started(self, reads_text: bool) -> None:
-        pass
-
-    def turn_done(self, reads_text: bool) -> None:
+    def turn_done(self, reads_text: bool, events: Sequence[Event]) -> None:
         pass
 
     def conflict_retry(self) -> None:
@@ -335,7 +330,6 @@ class SessionManager:
         def work() -> str:
             for attempt in range(self._conflict_retries + 1):
                 session, session_owner = self._fresh(session_id, owner, admin)
-                self.observer.turn_started(reads_text)
                 turn = fn(session, language)
                 body = self.render(turn)
                 stored = _stored(idem, body)
@@ -359,7 +353,7 @@ class SessionManager:
                     time.sleep(random.uniform(0.0, 0.002 * (attempt + 1)))
                     continue
                 self._remember(turn.session, session_owner)
-                self.observer.turn_done(reads_text)
+                self.observer.turn_done(reads_text, turn.events)
                 return body
             raise AssertionError("unreachable: the last attempt returns or raises")
 
