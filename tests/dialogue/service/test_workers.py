@@ -20,6 +20,8 @@ FAKE = {
     "CLARIFY_RATE_LIMIT_PER_SECOND": "100000",
     "CLARIFY_RATE_LIMIT_BURST": "100000",
     "CLARIFY_LOG_FORMAT": "json",
+    # every message is read by the model, however slow the shared machine is
+    "CLARIFY_TURN_BUDGET_S": "30",
 }
 
 
@@ -53,9 +55,11 @@ def test_two_workers_share_one_model_and_one_metrics_page(tmp_path):
             assert created.status_code == 201, created.text
             ids.append(created.headers["X-Request-ID"])
             sid = created.json()["session"]["id"]
-            # no grounded evidence in the text: the parser asks the (shared, fake) model
+            # grounding cannot decide this alone: the (shared, fake) model reads it
             r = httpx.post(
-                f"{server.url}/v1/sessions/{sid}/messages", json={"text": "qwzx blorp"}, timeout=30
+                f"{server.url}/v1/sessions/{sid}/messages",
+                json={"text": "hmm, whatever seems best to you"},
+                timeout=30,
             )
             assert r.status_code == 200, r.text
             texts += 1
