@@ -6,6 +6,8 @@ exactly right about:
 
 - an attempt to instruct the model, or an empty answer, is "unclear" whatever the model says;
 - gibberish with no evidence is "unclear";
+- a reading grounding is sure of from the domain's own words (best candidate at the calibrated
+  gate or above) stands;
 - otherwise grounding's distribution and the model's are combined by the calibrated rule of
   `combine` (coefficients in `dialogue/adapters/parse_calibration_items.json`, fit on the fine-
   tuning corpus's dev concepts only), so an exact name, value or label that grounding found
@@ -69,7 +71,12 @@ class ModelParser(CombinedParser):
         return item_log_probs(self.model, answer, asked, context)
 
     def needs_model(self, grounding: Grounding) -> bool:
-        return not grounding_decides(grounding)
+        """The model reads what grounding does not decide alone, unless grounding found the
+        domain's own words and is sure of its reading (its best candidate at the calibration's
+        gate or above: the gate is chosen on dev answers, `training/fit_items.py`)."""
+        if grounding_decides(grounding):
+            return False
+        return "no-evidence" in grounding.flags or max(grounding.probs) < self.calibration.gate
 
     def features(
         self, answer: str, asked: Asked, context: ParseContext

@@ -1,12 +1,20 @@
 """Fit the model parser's combination (grounding + the fine-tuned model's checks) on dev data.
 
-The dev data are corpus answers over the held-out dev concepts only (`corpus.is_dev_concept`):
-never the eval sets, never a concept the adapter was trained on. For every dev answer that
-grounding does not decide alone (`grounding_decides`), the grounding and model log-probabilities
-of every candidate are computed, and per question kind the four coefficients of `combine` are fit
-by the same L2-regularised multinomial logistic regression as the few-shot stage's (`fit.py`).
+Two kinds of dev answer, never an eval set and never a concept the adapter was trained on:
 
-    python -m dialogue.parsing.training.fit_items --rows 300 --seed 2000 \
+- corpus answers over the held-out dev concepts (`corpus.is_dev_concept`), where grounding
+  knows no word of the concept and the model has to carry the reading;
+- templated answers over the shipped domains and two made-up ones (`synth.generate`), where
+  grounding knows the domain's own names, values and labels.
+
+For every answer that grounding does not decide alone (`grounding_decides`), the grounding and
+model log-probabilities of every candidate are computed once. Then for each gate in `GATES` the
+model is consulted only where grounding found no evidence or its best reading is below the gate,
+the four coefficients of `combine` are fit per question kind on those answers (the regression
+of `fit.py`), and the gate whose parser reads the most dev answers right is kept, with the
+coefficients fit for it. The sweep is recorded in the calibration's provenance.
+
+    python -m dialogue.parsing.training.fit_items --rows 300 --synth 600 --seed 2000 \
         --out dialogue/adapters/parse_calibration_items.json
 """
 
@@ -14,21 +22,46 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import tempfile
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from dialogue.parsing.training.fit import FitRow, design_rows, fit_and_write
+from dialogue.parsing.training.fit import FitRow, design_rows, fit_and_write, fit_coefficients
+
+GATES = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
+
+
+@dataclass(frozen=True, slots=True)
+class DevAnswer:
+    """One dev answer, read once: grounding's and the model's log-probabilities per candidate."""
+
+    kind: str
+    grounding: tuple[float, ...]
+    model: tuple[float, ...] | None  # None where grounding decides alone
+    no_evidence: bool
+    target: int
+
+    def consults_model(self, gate: float) -> bool:
+        if self.model is None:
+            return False
+        return self.no_evidence or max(math.exp(x) for x in self.grounding) < gate
 
 
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.transformers_backend import load_model, parser_adapter_dir
     from dialogue.parsing import ModelParser, candidates, grounding_decides
+    from dialogue.parsing.cases import load_cases
+    from dialogue.parsing.training import synth
     from dialogue.parsing.training.adapter import row_inputs
     from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
 
     ap = argparse.ArgumentParser(prog="python -m dialogue.parsing.training.fit_items")
-    ap.add_argument("--rows", type=int, default=300)
+    ap.add_argument("--rows", type=int, default=300, help="dev-concept corpus answers")
+    ap.add_argument("--synth", type=int, default=600, help="templated answers (synth.py)")
     ap.add_argument("--seed", type=int, default=2000)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--threads", type=int, default=2)
@@ -38,35 +71,97 @@ def main(argv: list[str] | None = None) -> int:
     adapter = args.adapter or parser_adapter_dir()
     model = load_model(threads=args.threads, dtype="bfloat16", adapter=adapter)
     parser = ModelParser(model)
+    inputs: list[tuple[Any, Any, str, object]] = []
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)
-    rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
     for row in dev:
         asked, context = row_inputs(row)
-        g, lm = parser.features(row["answer"], asked, context)
-        if grounding_decides(g):
-            continue
-        cands = candidates(asked)
         exp = row["expected"]
         target = (
             tuple(sorted(exp["features"]))
             if "features" in exp
             else exp.get("answer", exp.get("location"))
         )
-        design = design_rows(g.log_probs, lm, cands)
-        rows[asked.kind].append(FitRow(asked.kind, design, cands.index(target)))
+        inputs.append((asked, context, row["answer"], target))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "synth.jsonl"
+        synth.main(["--n", str(args.synth), "--seed", str(args.seed), "--out", str(path)])
+        synth_sha = synth.rows_hash([json.loads(line) for line in path.read_text().splitlines()])
+        for case in load_cases(path, [Path(tmp) / "domains"]):
+            exp = case.expected
+            target = (
+                None
+                if exp.get("unclear")
+                else tuple(sorted(exp["features"]))
+                if "features" in exp
+                else exp.get("answer", exp.get("location"))
+            )
+            inputs.append((case.asked, case.context, case.answer, target))
+    answers: list[DevAnswer] = []
+    fit_rows: list[tuple[DevAnswer, FitRow]] = []
+    for asked, context, text, target in inputs:
+        cands = candidates(asked)
+        g, lm = parser.features(text, asked, context)
+        decided = grounding_decides(g)
+        answer = DevAnswer(
+            asked.kind,
+            tuple(g.log_probs),
+            None if decided else tuple(lm),
+            "no-evidence" in g.flags,
+            cands.index(target),
+        )
+        answers.append(answer)
+        if not decided:
+            design = design_rows(g.log_probs, lm, cands)
+            fit_rows.append((answer, FitRow(asked.kind, design, cands.index(target))))
+    sweep: dict[str, float] = {}
+    best: tuple[float, float, dict[str, list[FitRow]]] | None = None
+    for gate in GATES:
+        rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
+        for answer, fit_row in fit_rows:
+            if answer.consults_model(gate):
+                rows[fit_row.kind].append(fit_row)
+        fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
+        accuracy = _accuracy(answers, fit_rows, gate, fitted)
+        sweep[f"{gate:g}"] = round(accuracy, 4)
+        print(f"gate {gate:g}: dev accuracy {accuracy:.4f} ({sum(map(len, rows.values()))} fit)")
+        if best is None or accuracy > best[0]:
+            best = (accuracy, gate, rows)
+    assert best is not None
+    _, gate, rows = best
     manifest = json.loads((adapter / "manifest.json").read_text(encoding="utf-8"))
     provenance = {
-        "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True)",
+        "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True) and "
+        f"synth.generate({args.synth}, seed {args.seed})",
         "dev_sha256": corpus_hash(dev),
+        "synth_sha256": synth_sha,
         "seed": str(args.seed),
         "steps": str(args.steps),
         "adapter_sha256": str(manifest["adapter_sha256"]),
         "model": model.name,
+        "gate_sweep": json.dumps(sweep),
     }
-    fitted = fit_and_write(rows, args.steps, 1.0, provenance, args.out)
+    fitted = fit_and_write(rows, args.steps, gate, provenance, args.out)
     counts = {k: len(v) for k, v in rows.items()}
-    print(f"fit on {json.dumps(counts)} dev answers: {fitted}; written to {args.out}")
+    print(f"gate {gate:g}, fit on {json.dumps(counts)}: {fitted}; written to {args.out}")
     return 0
+
+
+def _accuracy(
+    answers: list[DevAnswer],
+    fit_rows: list[tuple[DevAnswer, FitRow]],
+    gate: float,
+    fitted: dict[str, tuple[float, float, float, float]],
+) -> float:
+    """The share of dev answers read right: combined where the gate consults the model."""
+    designs = {id(a): r.design for a, r in fit_rows}
+    right = 0
+    for a in answers:
+        if a.consults_model(gate):
+            scores = np.array(designs[id(a)]) @ np.array(fitted[a.kind])
+        else:
+            scores = np.array(a.grounding)
+        right += int(int(np.argmax(scores)) == a.target)
+    return right / max(len(answers), 1)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 import inference as inf
-from dialogue.model.fake import FakeLanguageModel, ScoreCall
+from dialogue.model.fake import ClassifyCall, FakeLanguageModel
 from dialogue.sessions import turns
 from dialogue.sessions.acts import read_message
 from dialogue.sessions.language import Language
@@ -166,7 +166,7 @@ def test_one_message_is_read_by_the_model_at_most_once():
     model = FakeLanguageModel()
     language = Language(model, phrase_with_model=False)
     turns.chat(new_session(), "I reckon that works", language)
-    assert sum(isinstance(c, ScoreCall) for c in model.calls) == 1
+    assert sum(isinstance(c, ClassifyCall) for c in model.calls) == 1
     model.calls.clear()
     turns.chat(new_session(), "yes", language)  # grounding is sure: no model call at all
     assert model.calls == []

@@ -23,22 +23,28 @@ PATIENT_S = 120.0
 
 @cache
 def real_model() -> LanguageModel:
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.transformers_backend import load_serving_model
 
-    return load_model()
+    return load_serving_model()
 
 
 class Counted:
-    """The real model, counting its calls."""
+    """The real model (the service's pair: base and parser adapter), counting its readings."""
 
     def __init__(self, inner: LanguageModel) -> None:
         self.inner = inner
         self.name = inner.name
-        self.scores = 0
+        self.reads = 0
 
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
-        self.scores += 1
+        self.reads += 1
         return self.inner.score(prefix, prompt, continuations)
+
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        self.reads += 1
+        return self.inner.classify(prefix, segments, choices)
 
     def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
         return self.inner.generate(prefix, prompt, **kwargs)
@@ -52,7 +58,7 @@ def language(budget_s: float = PATIENT_S) -> tuple[Language, Counted]:
 def test_a_message_grounding_cannot_read_is_read_by_the_model_once():
     lang, counted = language()
     turn = turns.chat(new_session(), "I reckon that works", lang)
-    assert counted.scores == 1  # before: once as a location, once as yes/no
+    assert counted.reads == 1  # before: once as a location, once as yes/no
     act = turn.events[0].payload["act"]
     assert act["read"]["by"] == "model"
     assert act["kind"] in ("acceptance", "correction", "question", "other")
@@ -63,7 +69,7 @@ def test_the_models_reading_of_a_place_is_acted_on():
     the model's pick is acted on, and it is on the right."""
     lang, counted = language()
     turn = turns.chat(new_session(), "on the right I guess", lang)
-    assert counted.scores == 1
+    assert counted.reads == 1
     event = turn.events[0]
     assert event.payload["act"]["read"]["by"] == "model"
     if event.type == "corrected":
@@ -88,7 +94,7 @@ def test_not_knowing_ends_the_question_and_never_reaches_the_model():
     lang, counted = language()
     session = with_question(inf.FeatureQuestion("yellow glass cup", ("color", "material", "type")))
     turn = turns.chat(session, "dunno really", lang)
-    assert counted.scores == 0
+    assert counted.reads == 0
     assert turn.events[0].payload["unsure"] is True
     assert turn.events[0].payload["evidence"] == {"value": None}
     assert turn.session.pending is None
@@ -97,6 +103,6 @@ def test_not_knowing_ends_the_question_and_never_reaches_the_model():
 def test_a_spent_budget_keeps_the_model_out():
     lang, counted = language(budget_s=0.2)
     turn = turns.chat(new_session(), "I reckon that works", lang)
-    assert counted.scores == 0
+    assert counted.reads == 0
     read = turn.events[0].payload["act"]["read"]
     assert read["by"] == "grounding" and "budget" in read["reason"]

@@ -42,6 +42,10 @@ class HeldModel(FakeLanguageModel):
         self._hold()
         return super().score(prefix, prompt, continuations)
 
+    def classify(self, prefix: str, segments: Any, choices: Any) -> list[list[float]]:
+        self._hold()
+        return super().classify(prefix, segments, choices)
+
     def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
         self._hold()
         return super().generate(prefix, prompt, **kwargs)
