@@ -176,7 +176,8 @@ def test_the_service_answers_503_while_a_hung_model_is_replaced(tmp_path):
             sid = created.json()["session"]["id"]
             # Plain words grounding cannot decide alone, so the parser asks the (hung) model.
             r = client.post(
-                f"/v1/sessions/{sid}/messages", json={"text": "hmm, whatever seems best to you"}
+                f"/v1/sessions/{sid}/messages",
+                json={"text": "the thing my aunt mentioned last week"},
             )
             assert r.status_code == 503
             assert r.headers["Retry-After"] == "5"

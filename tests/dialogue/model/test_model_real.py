@@ -299,17 +299,20 @@ def test_loading_from_the_conversion_cache_works(offline, default):
 def test_the_model_in_its_own_process_answers_as_in_this_one(default):
     """The service runs the model in a child process: same weights, same numbers."""
     from dialogue.model.process import ModelProcess
+    from dialogue.model.transformers_backend import parser_adapter_dir
 
+    reader = load_model(threads=THREADS, adapter=parser_adapter_dir())
     with ModelProcess(threads=THREADS) as process:
         process.wait_ready(timeout_s=300)
-        assert process.name == default.name
+        # The service's pair: the base words, the adapter's copy reads the parser's checks.
+        assert process.name == f"{default.name}; reading with {reader.name}"
         for prefix, prompt, continuations in CASES:
             assert process.score(prefix, prompt, continuations) == pytest.approx(
                 default.score(prefix, prompt, continuations), abs=1e-6
             )
         for prefix, segments, choices in CLASSIFY_CASES:
             assert process.classify(prefix, segments, choices) == [
-                pytest.approx(row, abs=1e-6) for row in default.classify(prefix, segments, choices)
+                pytest.approx(row, abs=1e-6) for row in reader.classify(prefix, segments, choices)
             ]
         kwargs = {"max_new_tokens": 8, "time_budget_s": 30.0, "num_samples": 2, "seed": 5}
         ours = default.generate(PREFIX, QUESTION, **kwargs)

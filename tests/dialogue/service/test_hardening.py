@@ -152,7 +152,9 @@ def test_one_key_cannot_take_every_slot(tmp_path):
         sid = (await client.post("/v1/sessions", json=make, headers=alice)).json()["session"]["id"]
         held = asyncio.create_task(
             client.post(
-                f"/v1/sessions/{sid}/messages", json={"text": "whatever you think"}, headers=alice
+                f"/v1/sessions/{sid}/messages",
+                json={"text": "the thing my aunt mentioned last week"},
+                headers=alice,
             )
         )
         for _ in range(3000):

@@ -18,7 +18,9 @@ from dialogue.service.app import create_app
 from dialogue.service.settings import Settings
 from dialogue.sessions.language import Language
 
-UNDECIDED = "hmm, whatever seems best to you"  # grounding cannot decide it: the model is asked
+UNDECIDED = (
+    "the thing my aunt mentioned last week"  # grounding cannot decide it: the model is asked
+)
 
 
 class HeldModel(FakeLanguageModel):

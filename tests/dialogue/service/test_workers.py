@@ -58,7 +58,7 @@ def test_two_workers_share_one_model_and_one_metrics_page(tmp_path):
             # grounding cannot decide this alone: the (shared, fake) model reads it
             r = httpx.post(
                 f"{server.url}/v1/sessions/{sid}/messages",
-                json={"text": "hmm, whatever seems best to you"},
+                json={"text": "the thing my aunt mentioned last week"},
                 timeout=30,
             )
             assert r.status_code == 200, r.text

@@ -28,7 +28,7 @@ def test_a_correction_naming_another_object_moves_that_object_not_the_proposal()
     assert corrected[0]["act"]["kind"] == "correction"
     assert turn.session.placements == {CUP: "Q1", BOWL: "Q2"}
     assert turn.session.proposal is not None and turn.session.proposal[0] == PLATE
-    assert turn.replies[0].text == f"Got it: the {BOWL} goes on the top rack, right."
+    assert turn.replies[0].text == f"Got it: the {BOWL} goes on the right of the top rack."
 
 
 def test_a_correction_while_a_question_is_pending_ends_the_question_first():
@@ -100,7 +100,7 @@ def test_after_an_answer_the_robot_says_what_it_understood():
     )
     state = with_question(inf.StateQuestion(CUP, "Q1"))
     assert chat(state, "yes").replies[0].text == (
-        f"Got it: the {CUP} is right on the top rack, left."
+        f"Got it: the {CUP} is right on the left of the top rack."
     )
     structured = turns.answer_structured(session, frozenset({"material"}), GROUNDING)
     assert structured.replies[0].text == "Got it: the material matters, not the color or the type."
