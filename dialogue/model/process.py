@@ -47,7 +47,52 @@ CALLS = frozenset({"score", "classify", "generate"})
 AUTHKEY_ENV = "CLARIFY_MODEL_AUTHKEY"
 
 
-class ModelProcess:
+class _RemoteModel:
+    """The `LanguageModel` calls, each sent by name to a model process (`_call`): shared by
+    the process's owner (`ModelProcess`) and the other workers' clients (`ModelClient`)."""
+
+    def _call(self, method: str, *args: Any, **kwargs: Any) -> Any:
+        raise NotImplementedError
+
+    def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
+        result: list[float] = self._call("score", prefix, prompt, list(continuations))
+        return result
+
+    def classify(
+        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
+    ) -> list[list[float]]:
+        rows: list[list[float]] = self._call(
+            "classify", prefix, list(segments), [list(c) for c in choices]
+        )
+        return rows
+
+    def generate(
+        self,
+        prefix: str,
+        prompt: str,
+        *,
+        max_new_tokens: int,
+        time_budget_s: float,
+        num_samples: int = 1,
+        temperature: float = 0.7,
+        seed: int = 0,
+        stop: Sequence[str] = ("\n",),
+    ) -> list[Generation]:
+        result: list[Generation] = self._call(
+            "generate",
+            prefix,
+            prompt,
+            max_new_tokens=max_new_tokens,
+            time_budget_s=time_budget_s,
+            num_samples=num_samples,
+            temperature=temperature,
+            seed=seed,
+            stop=tuple(stop),
+        )
+        return result
+
+
+class ModelProcess(_RemoteModel):
     """A `LanguageModel` whose calls run in a child process, one at a time.
 
     Construction starts the child and returns at once; the first call (or `wait_ready`) waits
@@ -90,45 +135,6 @@ class ModelProcess:
         self._lock = threading.Lock()
         self.restarts = 0
         self._spawn()
-
-    # ---------------------------------------------------------------- LanguageModel
-
-    def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
-        result: list[float] = self._call("score", prefix, prompt, list(continuations))
-        return result
-
-    def classify(
-        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
-    ) -> list[list[float]]:
-        rows: list[list[float]] = self._call(
-            "classify", prefix, list(segments), [list(c) for c in choices]
-        )
-        return rows
-
-    def generate(
-        self,
-        prefix: str,
-        prompt: str,
-        *,
-        max_new_tokens: int,
-        time_budget_s: float,
-        num_samples: int = 1,
-        temperature: float = 0.7,
-        seed: int = 0,
-        stop: Sequence[str] = ("\n",),
-    ) -> list[Generation]:
-        result: list[Generation] = self._call(
-            "generate",
-            prefix,
-            prompt,
-            max_new_tokens=max_new_tokens,
-            time_budget_s=time_budget_s,
-            num_samples=num_samples,
-            temperature=temperature,
-            seed=seed,
-            stop=tuple(stop),
-        )
-        return result
 
     # ---------------------------------------------------------------- life cycle
 
@@ -240,7 +246,7 @@ class ModelProcess:
         raise ModelError(str(payload))
 
 
-class ModelClient:
+class ModelClient(_RemoteModel):
     """A `LanguageModel` served by a model process that listens on a Unix socket (started by
     `clarify serve --workers N` for its workers). A call that finds the model gone (it is
     being restarted) or that gets no answer in `call_timeout_s` fails with
@@ -275,43 +281,6 @@ class ModelClient:
     def close(self) -> None:
         with self._lock:
             self._drop()
-
-    def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
-        result: list[float] = self._call("score", prefix, prompt, list(continuations))
-        return result
-
-    def classify(
-        self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
-    ) -> list[list[float]]:
-        rows: list[list[float]] = self._call(
-            "classify", prefix, list(segments), [list(c) for c in choices]
-        )
-        return rows
-
-    def generate(
-        self,
-        prefix: str,
-        prompt: str,
-        *,
-        max_new_tokens: int,
-        time_budget_s: float,
-        num_samples: int = 1,
-        temperature: float = 0.7,
-        seed: int = 0,
-        stop: Sequence[str] = ("\n",),
-    ) -> list[Generation]:
-        result: list[Generation] = self._call(
-            "generate",
-            prefix,
-            prompt,
-            max_new_tokens=max_new_tokens,
-            time_budget_s=time_budget_s,
-            num_samples=num_samples,
-            temperature=temperature,
-            seed=seed,
-            stop=tuple(stop),
-        )
-        return result
 
     def _connect(self) -> Connection:
         if self._conn is not None:

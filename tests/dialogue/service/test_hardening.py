@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
 from typing import Any
 
 import httpx
@@ -16,11 +15,11 @@ import pytest
 from fastapi.testclient import TestClient
 
 import inference as inf
-from dialogue.model.fake import FakeLanguageModel
 from dialogue.service.app import create_app
 from dialogue.service.security import ConfigurationError, hash_key
 from dialogue.service.settings import Settings
 from dialogue.sessions.language import Language
+from tests.held_model import HeldModel
 
 LOCAL = "http://127.0.0.1"
 KEYS = {"alice": "alice-secret-key", "bob": "bob-secret-key"}
@@ -119,26 +118,6 @@ def test_a_lock_lives_only_while_a_request_holds_it(client):
 
 
 # ---------------------------------------------------------------- 3. fair share of slots
-
-
-class HeldModel(FakeLanguageModel):
-    def __init__(self) -> None:
-        super().__init__()
-        self.entered = threading.Event()
-        self.release = threading.Event()
-
-    def _hold(self) -> None:
-        self.entered.set()
-        if not self.release.wait(timeout=30):
-            raise TimeoutError("never released")
-
-    def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
-        self._hold()
-        return super().score(prefix, prompt, continuations)
-
-    def classify(self, prefix: str, segments: Any, choices: Any) -> list[list[float]]:
-        self._hold()
-        return super().classify(prefix, segments, choices)
 
 
 def test_one_key_cannot_take_every_slot(tmp_path):

@@ -13,40 +13,14 @@ from typing import Any
 import httpx
 
 import inference as inf
-from dialogue.model.fake import FakeLanguageModel
 from dialogue.service.app import create_app
 from dialogue.service.settings import Settings
 from dialogue.sessions.language import Language
+from tests.held_model import HeldModel
 
 UNDECIDED = (
     "the thing my aunt mentioned last week"  # grounding cannot decide it: the model is asked
 )
-
-
-class HeldModel(FakeLanguageModel):
-    """Each call waits until `release` is set; `entered` tells that a call is waiting."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.entered = threading.Event()
-        self.release = threading.Event()
-
-    def _hold(self) -> None:
-        self.entered.set()
-        if not self.release.wait(timeout=30):
-            raise TimeoutError("the test never released the model")
-
-    def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
-        self._hold()
-        return super().score(prefix, prompt, continuations)
-
-    def classify(self, prefix: str, segments: Any, choices: Any) -> list[list[float]]:
-        self._hold()
-        return super().classify(prefix, segments, choices)
-
-    def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
-        self._hold()
-        return super().generate(prefix, prompt, **kwargs)
 
 
 def _app(tmp_path: Any, model: HeldModel, **extra: Any) -> Any:

@@ -11,44 +11,18 @@ from typing import Any
 import pytest
 
 import inference as inf
-from dialogue.model.fake import FakeLanguageModel
 from dialogue.parsing import AskConfirm, ParseContext
 from dialogue.sessions import turns
 from dialogue.sessions.budget import RESERVE_S, TurnBudget
 from dialogue.sessions.language import Language
 from tests.dialogue.sessions.conftest import new_session
+from tests.held_model import HeldModel
 
 DOMAIN = inf.load_domain("dishwasher")
 CUP = DOMAIN.object("yellow glass cup")
 CONTEXT = ParseContext.from_domain(DOMAIN, CUP)
 ASKED = AskConfirm("I'll put the yellow glass cup on the top rack, left. Is that right?")
 UNSURE = "I reckon that works"  # grounding finds neither yes nor no: the model is asked
-
-
-class HeldModel(FakeLanguageModel):
-    """Each call waits until `release` is set (at most 30 s); `entered` tells a call waits."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.entered = threading.Event()
-        self.release = threading.Event()
-
-    def _hold(self) -> None:
-        self.entered.set()
-        if not self.release.wait(timeout=30):
-            raise TimeoutError("the test never released the model")
-
-    def score(self, prefix: str, prompt: str, continuations: Any) -> list[float]:
-        self._hold()
-        return super().score(prefix, prompt, continuations)
-
-    def classify(self, prefix: str, segments: Any, choices: Any) -> list[list[float]]:
-        self._hold()
-        return super().classify(prefix, segments, choices)
-
-    def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
-        self._hold()
-        return super().generate(prefix, prompt, **kwargs)
 
 
 def test_a_spent_budget_reads_by_grounding_and_says_so():
