@@ -8,13 +8,21 @@ from __future__ import annotations
 
 import json
 import math
-import unicodedata
 from collections.abc import Iterator, Mapping, Sequence
 from importlib import resources
 from itertools import combinations
 from pathlib import Path
 from typing import Any
 
+from ._domain_checks import (
+    MAX_NAME_CHARS,
+    as_mapping,
+    as_string,
+    checked_text,
+    only_keys,
+    quoted,
+    some_items,
+)
 from ._domain_types import (
     Domain,
     DomainObject,
@@ -48,7 +56,6 @@ MAX_FAMILY_LEAVES = 2_000_000
 MAX_BELIEF_CELLS = 2_000_000
 # Names, ids, labels and values are short: they are shown, matched against answers and put
 # into model prompts. A description may be longer.
-MAX_NAME_CHARS = 60
 MAX_DESCRIPTION_CHARS = 1_000
 
 
@@ -147,8 +154,8 @@ def _read_json(text: str, source: str) -> Any:
 
 def parse_domain(data: Any, source: str = "<memory>") -> Domain:
     """Validate a decoded domain document and build the `Domain`."""
-    top = _mapping(data, source, "")
-    _only_keys(
+    top = as_mapping(data, source, "")
+    only_keys(
         top,
         {
             "name",
@@ -163,12 +170,12 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
         source,
         "",
     )
-    name = _string(top.get("name"), source, "name")
+    name = as_string(top.get("name"), source, "name")
     description = top.get("description", "")
     if not isinstance(description, str):
         raise DomainError(source, "description", "must be a string")
     if description:
-        _text(description, source, "description", MAX_DESCRIPTION_CHARS)
+        checked_text(description, source, "description", MAX_DESCRIPTION_CHARS)
     features = _parse_features(top.get("features"), source)
     locations = _parse_locations(top.get("locations"), source)
     location_ids = {loc.id for loc in locations}
@@ -193,7 +200,7 @@ def parse_domain(data: Any, source: str = "<memory>") -> Domain:
 
 
 def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
-    mapping = _mapping(raw, source, "features")
+    mapping = as_mapping(raw, source, "features")
     if not mapping:
         raise DomainError(source, "features", "must name at least one feature")
     if len(mapping) > MAX_FEATURES:
@@ -205,12 +212,12 @@ def _parse_features(raw: Any, source: str) -> tuple[Feature, ...]:
         path = f"features.{fname[:MAX_NAME_CHARS]}"
         if not fname.strip():
             raise DomainError(source, path, "feature names must be non-empty")
-        _text(fname, source, path, MAX_NAME_CHARS)
+        checked_text(fname, source, path, MAX_NAME_CHARS)
         if not isinstance(values, list) or not values:
             raise DomainError(source, path, "must be a non-empty list of value strings")
         if len(values) > MAX_VALUES:
             raise DomainError(source, path, f"at most {MAX_VALUES} values, got {len(values)}")
-        clean = tuple(_string(v, source, f"{path}[{i}]") for i, v in enumerate(values))
+        clean = tuple(as_string(v, source, f"{path}[{i}]") for i, v in enumerate(values))
         if len(set(clean)) != len(clean):
             raise DomainError(source, path, f"duplicate values in {list(clean)}")
         features.append(Feature(fname, clean))
@@ -223,12 +230,14 @@ def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
     locations = []
     for i, item in enumerate(raw):
         path = f"locations[{i}]"
-        entry = _mapping(item, source, path)
-        _only_keys(entry, {"id", "label", "in"}, source, path)
-        loc_id = _string(entry.get("id"), source, f"{path}.id")
-        label = _string(entry.get("label", loc_id), source, f"{path}.label")
+        entry = as_mapping(item, source, path)
+        only_keys(entry, {"id", "label", "in"}, source, path)
+        loc_id = as_string(entry.get("id"), source, f"{path}.id")
+        label = as_string(entry.get("label", loc_id), source, f"{path}.label")
         raw_phrase = entry.get("in")
-        in_phrase = "" if raw_phrase is None else _string(raw_phrase, source, f"{path}.in").strip()
+        in_phrase = (
+            "" if raw_phrase is None else as_string(raw_phrase, source, f"{path}.in").strip()
+        )
         if in_phrase:
             # The phrase is what the robot says; the label is what the page shows and what the
             # parser matches answers against: they must name the same place.
@@ -237,7 +246,7 @@ def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
                 raise DomainError(
                     source,
                     f"{path}.in",
-                    f"{_quote(in_phrase)} does not name the place: it lacks {missing} of the "
+                    f"{quoted(in_phrase)} does not name the place: it lacks {missing} of the "
                     f"label {label!r}",
                 )
         locations.append(Location(loc_id, label, in_phrase))
@@ -251,16 +260,16 @@ def _parse_locations(raw: Any, source: str) -> tuple[Location, ...]:
 def _parse_groups(
     raw: Any, location_ids: set[str], source: str
 ) -> tuple[tuple[str, tuple[str, ...]], ...]:
-    mapping = _mapping(raw, source, "location_groups")
+    mapping = as_mapping(raw, source, "location_groups")
     groups = []
     for gname, members in mapping.items():
         path = f"location_groups.{gname[:MAX_NAME_CHARS]}"
-        _text(gname, source, path, MAX_NAME_CHARS)
+        checked_text(gname, source, path, MAX_NAME_CHARS)
         if not isinstance(members, list) or not members:
             raise DomainError(source, path, "must be a non-empty list of location ids")
         for i, member in enumerate(members):
             if member not in location_ids:
-                raise DomainError(source, f"{path}[{i}]", f"unknown location {_quote(member)}")
+                raise DomainError(source, f"{path}[{i}]", f"unknown location {quoted(member)}")
         groups.append((gname, tuple(members)))
     return tuple(groups)
 
@@ -272,8 +281,8 @@ def _parse_layout(
     `{"order": [id, ...]}` (top to bottom, one column); as rows."""
     if raw is None:
         return ()
-    entry = _mapping(raw, source, "layout")
-    _only_keys(entry, {"rows", "order"}, source, "layout")
+    entry = as_mapping(raw, source, "layout")
+    only_keys(entry, {"rows", "order"}, source, "layout")
     if len(entry) != 1:
         raise DomainError(source, "layout", "needs exactly one of 'rows' or 'order'")
     ids = [loc.id for loc in locations]
@@ -299,26 +308,26 @@ def _parse_layout(
     for path, item in zip(paths, flat, strict=True):
         if item not in ids:
             raise DomainError(
-                source, path, f"unknown location {_quote(item)}; locations are {_some(ids)}"
+                source, path, f"unknown location {quoted(item)}; locations are {some_items(ids)}"
             )
         if item in seen:
-            raise DomainError(source, path, f"location {_quote(item)} appears twice in the layout")
+            raise DomainError(source, path, f"location {quoted(item)} appears twice in the layout")
         seen.add(item)
     return tuple(tuple(row) for row in rows_raw)
 
 
 def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: str) -> DomainObject:
-    entry = _mapping(raw, source, path)
-    _only_keys(entry, {"name", "features"}, source, path)
-    name = _string(entry.get("name"), source, f"{path}.name")
-    values = _mapping(entry.get("features"), source, f"{path}.features")
+    entry = as_mapping(raw, source, path)
+    only_keys(entry, {"name", "features"}, source, path)
+    name = as_string(entry.get("name"), source, f"{path}.name")
+    values = as_mapping(entry.get("features"), source, f"{path}.features")
     known = {f.name for f in features}
     for key in values:
         if key not in known:
             raise DomainError(
                 source,
                 f"{path}.features.{key}",
-                f"unknown feature {_quote(key)}; features are {sorted(known)}",
+                f"unknown feature {quoted(key)}; features are {sorted(known)}",
             )
     pairs = []
     for feature in features:
@@ -329,7 +338,7 @@ def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: st
             raise DomainError(
                 source,
                 f"{path}.features.{feature.name}",
-                f"unknown value {_quote(value)}; values are {_some(feature.values)}",
+                f"unknown value {quoted(value)}; values are {some_items(feature.values)}",
             )
         pairs.append((feature.name, value))
     return DomainObject(name, tuple(pairs))
@@ -338,31 +347,31 @@ def _parse_object(raw: Any, features: tuple[Feature, ...], source: str, path: st
 def _parse_hypotheses(
     raw: Any, features: tuple[Feature, ...], location_ids: set[str], source: str
 ) -> HypothesisSpace:
-    entry = _mapping(raw, source, "hypotheses")
+    entry = as_mapping(raw, source, "hypotheses")
     if "family" in entry:
-        _only_keys(entry, {"family", "max_features", "prior"}, source, "hypotheses")
+        only_keys(entry, {"family", "max_features", "prior"}, source, "hypotheses")
         if entry["family"] != "all-trees":
             raise DomainError(
                 source,
                 "hypotheses.family",
-                f"unknown family {_quote(entry['family'])}; the one family is 'all-trees'",
+                f"unknown family {quoted(entry['family'])}; the one family is 'all-trees'",
             )
         k = entry.get("max_features", len(features))
         if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= len(features):
             raise DomainError(
                 source,
                 "hypotheses.max_features",
-                f"must be an integer from 1 to {len(features)}, got {_quote(k)}",
+                f"must be an integer from 1 to {len(features)}, got {quoted(k)}",
             )
         prior = entry.get("prior", "uniform")
         if prior not in ("uniform", "simpler-first"):
             raise DomainError(
                 source,
                 "hypotheses.prior",
-                f"must be 'uniform' or 'simpler-first', got {_quote(prior)}",
+                f"must be 'uniform' or 'simpler-first', got {quoted(prior)}",
             )
         return TreeFamily(k, prior)
-    _only_keys(entry, {"trees"}, source, "hypotheses")
+    only_keys(entry, {"trees"}, source, "hypotheses")
     raw_trees = entry.get("trees")
     if not isinstance(raw_trees, list) or not raw_trees:
         raise DomainError(
@@ -381,16 +390,16 @@ def _parse_hypotheses(
     feature_map = {f.name: f for f in features}
     for i, item in enumerate(raw_trees):
         path = f"hypotheses.trees[{i}]"
-        tree_entry = _mapping(item, source, path)
-        _only_keys(tree_entry, {"name", "tree", "prior"}, source, path)
-        name = _string(tree_entry.get("name"), source, f"{path}.name")
+        tree_entry = as_mapping(item, source, path)
+        only_keys(tree_entry, {"name", "tree", "prior"}, source, path)
+        name = as_string(tree_entry.get("name"), source, f"{path}.name")
         if name in names:
             raise DomainError(source, f"{path}.name", f"duplicate tree name {name!r}")
         names.add(name)
         prior = tree_entry.get("prior", 1.0)
         if isinstance(prior, bool) or not isinstance(prior, int | float) or not prior > 0:
             raise DomainError(
-                source, f"{path}.prior", f"must be a positive number, got {_quote(prior)}"
+                source, f"{path}.prior", f"must be a positive number, got {quoted(prior)}"
             )
         root = parse_node(
             tree_entry.get("tree"), feature_map, location_ids, source, f"{path}.tree", ()
@@ -413,33 +422,33 @@ def parse_node(
             raise DomainError(
                 source,
                 path,
-                f"unknown location {_quote(raw)}; locations are {sorted(location_ids)}",
+                f"unknown location {quoted(raw)}; locations are {sorted(location_ids)}",
             )
         return Leaf(raw)
-    entry = _mapping(raw, source, path)
-    _only_keys(entry, {"feature", "branches", "default"}, source, path)
+    entry = as_mapping(raw, source, path)
+    only_keys(entry, {"feature", "branches", "default"}, source, path)
     fname = entry.get("feature")
     if not isinstance(fname, str) or fname not in features:
         raise DomainError(
             source,
             f"{path}.feature",
-            f"unknown feature {_quote(fname)}; features are {sorted(features)}",
+            f"unknown feature {quoted(fname)}; features are {sorted(features)}",
         )
     if fname in above:
         raise DomainError(
-            source, f"{path}.feature", f"feature {_quote(fname)} is already tested above this node"
+            source, f"{path}.feature", f"feature {quoted(fname)} is already tested above this node"
         )
     if "default" not in entry:
         raise DomainError(source, path, "a split needs a 'default' node")
-    branches_raw = _mapping(entry.get("branches", {}), source, f"{path}.branches")
+    branches_raw = as_mapping(entry.get("branches", {}), source, f"{path}.branches")
     branches = []
     for value, child in branches_raw.items():
         if value not in features[fname].values:
             raise DomainError(
                 source,
                 f"{path}.branches.{value}",
-                f"unknown value {_quote(value)} of {_quote(fname)}; "
-                f"values are {_some(features[fname].values)}",
+                f"unknown value {quoted(value)} of {quoted(fname)}; "
+                f"values are {some_items(features[fname].values)}",
             )
         branches.append(
             (
@@ -499,56 +508,6 @@ def _words(text: str) -> list[str]:
     return "".join(ch if ch.isalnum() else " " for ch in text.lower()).split()
 
 
-def _mapping(raw: Any, source: str, path: str) -> dict[str, Any]:
-    if not isinstance(raw, dict):
-        raise DomainError(source, path, f"must be an object, got {_json_kind(raw)}")
-    for key in raw:
-        if not isinstance(key, str):
-            raise DomainError(source, path, f"keys must be strings, got {_quote(key)}")
-    return raw
-
-
-def _json_kind(raw: Any) -> str:
-    """What a decoded JSON value is, in JSON's words (a missing key reads as null)."""
-    if raw is None:
-        return "nothing (the key is missing or null)"
-    if isinstance(raw, bool):
-        return f"{str(raw).lower()}"
-    kinds = {list: "an array", str: "a string", int: "a number", float: "a number"}
-    return kinds.get(type(raw), type(raw).__name__) + f" {_quote(raw)}"
-
-
-def _string(raw: Any, source: str, path: str) -> str:
-    if not isinstance(raw, str) or not raw.strip():
-        raise DomainError(source, path, f"must be a non-empty string, got {_json_kind(raw)}")
-    return _text(raw, source, path, MAX_NAME_CHARS)
-
-
-def _text(raw: str, source: str, path: str, limit: int) -> str:
-    """Short, printable text: no control characters or lone surrogates (they cannot be stored
-    or encoded), and no chat-template markers (the text goes into model prompts)."""
-    if len(raw) > limit:
-        raise DomainError(source, path, f"at most {limit} characters, got {len(raw)}")
-    for ch in raw:
-        if unicodedata.category(ch) in ("Cc", "Cs") and ch not in "\t\n":
-            raise DomainError(source, path, f"must not contain the character U+{ord(ch):04X}")
-    if "<|" in raw or "|>" in raw:
-        raise DomainError(source, path, "must not contain '<|' or '|>'")
-    return raw
-
-
-def _quote(raw: Any, limit: int = 40) -> str:
-    """A value quoted in an error message, cut short (it may be a whole document)."""
-    text = repr(raw)
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
-def _some(items: Sequence[str], limit: int = 10) -> str:
-    """A list quoted in an error message, its first `limit` items."""
-    shown = ", ".join(repr(x) for x in items[:limit])
-    return f"[{shown}{', ...' if len(items) > limit else ''}]"
-
-
 def _check_size(
     space: HypothesisSpace,
     features: tuple[Feature, ...],
@@ -584,18 +543,7 @@ def _check_size(
 
 
 def _combinations(n: int, k: int) -> Iterator[tuple[int, ...]]:
-
     return combinations(range(n), k)
-
-
-def _only_keys(entry: Mapping[str, Any], allowed: set[str], source: str, path: str) -> None:
-    for key in entry:
-        if key not in allowed:
-            raise DomainError(
-                source,
-                f"{path}.{key}" if path else key,
-                f"unknown key {_quote(key)}; expected one of {sorted(allowed)}",
-            )
 
 
 def parse_tree(
