@@ -33,9 +33,11 @@ from dialogue.parsing import (
     AskFeatures,
     CandidateValue,
     GroundedParser,
+    Grounding,
     ParsedAnswer,
     expected_label,
     ground,
+    make_parsed,
 )
 from dialogue.parsing.cases import EvalCase, EvalCaseError, load_cases
 
@@ -105,14 +107,15 @@ def _prob_of(parsed: ParsedAnswer, expected: dict[str, Any]) -> float:
     return parsed.probability(value)
 
 
-def _consults_model(parser: AnswerParser, case: EvalCase) -> bool:
-    """Whether `parser` asked its model about this case (the parsers that have one say when)."""
+def _consults_model(parser: AnswerParser, grounding: Grounding) -> bool:
+    """Whether `parser` asked its model about an answer grounding read as `grounding` (the
+    parsers that have a model say when)."""
     needs_model = getattr(parser, "needs_model", None)
     if needs_model is None:
         return False
     if getattr(parser, "mode", "combined") == "lm-only":
         return True
-    return bool(needs_model(ground(case.answer, case.asked, case.context)))
+    return bool(needs_model(grounding))
 
 
 def evaluate(
@@ -129,19 +132,22 @@ def evaluate(
     feature_counts: dict[str, Counter[str]] = defaultdict(Counter)
     errors: list[dict[str, Any]] = []
     log_probs: list[float] = []
-    grounded = GroundedParser() if parser.name != "grounded" else None
+    against_grounding = parser.name != "grounded"
     against: Counter[str] = Counter()
     for case in tqdm(cases, desc=f"parse ({parser.name})", file=sys.stderr, disable=not progress):
         start = time.perf_counter()
         parsed = parser.parse(case.answer, case.asked, case.context)
         latencies.append((time.perf_counter() - start) * 1000)
-        if _consults_model(parser, case):
+        # Grounding's own reading, once (outside the timing): the baseline, and what decides
+        # whether the parser asked its model.
+        grounding = ground(case.answer, case.asked, case.context)
+        if _consults_model(parser, grounding):
             model_latencies.append(latencies[-1])
         predicted = expected_label(parsed.kind, parsed.value)
         ok = predicted == case.expected
         log_probs.append(math.log(_prob_of(parsed, case.expected)))
-        if grounded is not None:
-            base = grounded.parse(case.answer, case.asked, case.context)
+        if against_grounding:
+            base = make_parsed(case.asked, grounding.probs)  # what GroundedParser reads
             base_ok = expected_label(base.kind, base.value) == case.expected
             against["changed"] += int(base.value != parsed.value)
             against["fixed"] += int(ok and not base_ok)
@@ -218,7 +224,7 @@ def evaluate(
         },
         "mean_log_prob_expected": round(sum(log_probs) / len(log_probs), 4),
     }
-    if grounded is not None:
+    if against_grounding:
         report["against_grounding"] = dict(against)
     return report, errors
 
