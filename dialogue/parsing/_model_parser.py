@@ -25,7 +25,7 @@ from typing import Literal
 from dialogue.model.seam import LanguageModel
 from dialogue.parsing._asked import Asked, ParseContext
 from dialogue.parsing._calibration import Calibration, load_calibration
-from dialogue.parsing._grounding import Grounding, ground
+from dialogue.parsing._grounding import Grounding
 from dialogue.parsing._items import item_log_probs
 from dialogue.parsing._parsers import CombinedParser
 
@@ -77,9 +77,3 @@ class ModelParser(CombinedParser):
         if grounding_decides(grounding):
             return False
         return "no-evidence" in grounding.flags or max(grounding.probs) < self.calibration.gate
-
-    def features(
-        self, answer: str, asked: Asked, context: ParseContext
-    ) -> tuple[Grounding, tuple[float, ...]]:
-        """(grounding, model log-probabilities): the inputs of the combination."""
-        return ground(answer, asked, context), item_log_probs(self.model, answer, asked, context)

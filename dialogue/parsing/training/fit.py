@@ -85,6 +85,18 @@ def fit_and_write(
 ) -> dict[str, tuple[float, float, float, float]]:
     """Fit each kind's coefficients, record how (after `provenance`), write the calibration."""
     fitted = {kind: fit_coefficients(r, steps=steps) for kind, r in rows.items()}
+    write_calibration(fitted, rows, gate, provenance, out)
+    return fitted
+
+
+def write_calibration(
+    fitted: dict[str, tuple[float, float, float, float]],
+    rows: dict[str, list[FitRow]],
+    gate: float,
+    provenance: dict[str, str],
+    out: Path,
+) -> None:
+    """Write coefficients fit on `rows`, with how they were fit (after `provenance`)."""
     recorded = {
         **provenance,
         "cases_fit": json.dumps({k: len(v) for k, v in rows.items()}),
@@ -98,7 +110,6 @@ def fit_and_write(
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")
-    return fitted
 
 
 def main(argv: list[str] | None = None) -> int:

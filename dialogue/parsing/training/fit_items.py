@@ -30,30 +30,57 @@ from typing import Any
 
 import numpy as np
 
-from dialogue.parsing.training.fit import FitRow, design_rows, fit_and_write, fit_coefficients
+from dialogue.parsing.training.fit import (
+    FitRow,
+    design_rows,
+    fit_coefficients,
+    write_calibration,
+)
 
 GATES = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
 
 
 @dataclass(frozen=True, slots=True)
 class DevAnswer:
-    """One dev answer, read once: grounding's and the model's log-probabilities per candidate."""
+    """One dev answer, read once: grounding's log-probabilities, and the combination's design
+    rows and target (`fit`) unless grounding decides it alone."""
 
-    kind: str
     grounding: tuple[float, ...]
-    model: tuple[float, ...] | None  # None where grounding decides alone
+    fit: FitRow | None
     no_evidence: bool
     target: int
 
     def consults_model(self, gate: float) -> bool:
-        if self.model is None:
+        if self.fit is None:
             return False
         return self.no_evidence or max(math.exp(x) for x in self.grounding) < gate
 
 
+def gated_accuracy(
+    answers: list[DevAnswer], gate: float, fitted: dict[str, tuple[float, float, float, float]]
+) -> float:
+    """The share of dev answers read right: combined where the gate consults the model."""
+    right = 0
+    for a in answers:
+        if a.fit is not None and a.consults_model(gate):
+            scores = np.array(a.fit.design) @ np.array(fitted[a.fit.kind])
+        else:
+            scores = np.array(a.grounding)
+        right += int(int(np.argmax(scores)) == a.target)
+    return right / max(len(answers), 1)
+
+
+def _target(expected: dict[str, Any]) -> object:
+    """The candidate a labelled answer names: a sorted feature tuple, a yes/no/unsure word, a
+    location id, or None for unclear."""
+    if "features" in expected:
+        return tuple(sorted(expected["features"]))
+    return expected.get("answer", expected.get("location"))
+
+
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.transformers_backend import load_model, parser_adapter_dir
-    from dialogue.parsing import ModelParser, candidates, grounding_decides
+    from dialogue.parsing import candidates, ground, grounding_decides, item_log_probs
     from dialogue.parsing.cases import load_cases
     from dialogue.parsing.training import synth
     from dialogue.parsing.training.adapter import row_inputs
@@ -70,64 +97,43 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     adapter = args.adapter or parser_adapter_dir()
     model = load_model(threads=args.threads, dtype="bfloat16", adapter=adapter)
-    parser = ModelParser(model)
     inputs: list[tuple[Any, Any, str, object]] = []
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)
     for row in dev:
         asked, context = row_inputs(row)
-        exp = row["expected"]
-        target = (
-            tuple(sorted(exp["features"]))
-            if "features" in exp
-            else exp.get("answer", exp.get("location"))
-        )
-        inputs.append((asked, context, row["answer"], target))
+        inputs.append((asked, context, row["answer"], _target(row["expected"])))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "synth.jsonl"
         synth.main(["--n", str(args.synth), "--seed", str(args.seed), "--out", str(path)])
         synth_sha = synth.rows_hash([json.loads(line) for line in path.read_text().splitlines()])
         for case in load_cases(path, [Path(tmp) / "domains"]):
-            exp = case.expected
-            target = (
-                None
-                if exp.get("unclear")
-                else tuple(sorted(exp["features"]))
-                if "features" in exp
-                else exp.get("answer", exp.get("location"))
-            )
-            inputs.append((case.asked, case.context, case.answer, target))
+            inputs.append((case.asked, case.context, case.answer, _target(case.expected)))
     answers: list[DevAnswer] = []
-    fit_rows: list[tuple[DevAnswer, FitRow]] = []
     for asked, context, text, target in inputs:
         cands = candidates(asked)
-        g, lm = parser.features(text, asked, context)
-        decided = grounding_decides(g)
-        answer = DevAnswer(
-            asked.kind,
-            tuple(g.log_probs),
-            None if decided else tuple(lm),
-            "no-evidence" in g.flags,
-            cands.index(target),
+        g = ground(text, asked, context)
+        fit = None
+        if not grounding_decides(g):  # the model reads only what grounding does not decide
+            lm = item_log_probs(model, text, asked, context)
+            fit = FitRow(asked.kind, design_rows(g.log_probs, lm, cands), cands.index(target))
+        answers.append(
+            DevAnswer(tuple(g.log_probs), fit, "no-evidence" in g.flags, cands.index(target))
         )
-        answers.append(answer)
-        if not decided:
-            design = design_rows(g.log_probs, lm, cands)
-            fit_rows.append((answer, FitRow(asked.kind, design, cands.index(target))))
     sweep: dict[str, float] = {}
-    best: tuple[float, float, dict[str, list[FitRow]]] | None = None
+    best: tuple[float, float, dict[str, list[FitRow]], dict[str, Any]] | None = None
     for gate in GATES:
         rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
-        for answer, fit_row in fit_rows:
-            if answer.consults_model(gate):
-                rows[fit_row.kind].append(fit_row)
+        for answer in answers:
+            if answer.fit is not None and answer.consults_model(gate):
+                rows[answer.fit.kind].append(answer.fit)
         fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
-        accuracy = _accuracy(answers, fit_rows, gate, fitted)
+        accuracy = gated_accuracy(answers, gate, fitted)
         sweep[f"{gate:g}"] = round(accuracy, 4)
         print(f"gate {gate:g}: dev accuracy {accuracy:.4f} ({sum(map(len, rows.values()))} fit)")
         if best is None or accuracy > best[0]:
-            best = (accuracy, gate, rows)
+            best = (accuracy, gate, rows, fitted)
     assert best is not None
-    _, gate, rows = best
+    _, gate, rows, fitted = best
     manifest = json.loads((adapter / "manifest.json").read_text(encoding="utf-8"))
     provenance = {
         "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True) and "
@@ -140,28 +146,10 @@ def main(argv: list[str] | None = None) -> int:
         "model": model.name,
         "gate_sweep": json.dumps(sweep),
     }
-    fitted = fit_and_write(rows, args.steps, gate, provenance, args.out)
+    write_calibration(fitted, rows, gate, provenance, args.out)
     counts = {k: len(v) for k, v in rows.items()}
     print(f"gate {gate:g}, fit on {json.dumps(counts)}: {fitted}; written to {args.out}")
     return 0
-
-
-def _accuracy(
-    answers: list[DevAnswer],
-    fit_rows: list[tuple[DevAnswer, FitRow]],
-    gate: float,
-    fitted: dict[str, tuple[float, float, float, float]],
-) -> float:
-    """The share of dev answers read right: combined where the gate consults the model."""
-    designs = {id(a): r.design for a, r in fit_rows}
-    right = 0
-    for a in answers:
-        if a.consults_model(gate):
-            scores = np.array(designs[id(a)]) @ np.array(fitted[a.kind])
-        else:
-            scores = np.array(a.grounding)
-        right += int(int(np.argmax(scores)) == a.target)
-    return right / max(len(answers), 1)
 
 
 if __name__ == "__main__":
