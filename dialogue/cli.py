@@ -281,6 +281,13 @@ def _train_adapter(args: argparse.Namespace, rest: list[str]) -> int:
     return adapter_main(rest)
 
 
+def _train_phrasing(args: argparse.Namespace, rest: list[str]) -> int:
+    """Fine-tune the phrasing adapter (LoRA) on the generated questions (not run by setup or CI)."""
+    from dialogue.phrasing.training.adapter import main as phrasing_main
+
+    return phrasing_main(rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clarify", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -374,6 +381,13 @@ def build_parser() -> argparse.ArgumentParser:
         add_help=False,
     )
     adapter.set_defaults(run_rest=_train_adapter)
+
+    phrasing = sub.add_parser(
+        "train-phrasing",
+        help="fine-tune the phrasing LoRA adapter (clarify train-phrasing --help)",
+        add_help=False,
+    )
+    phrasing.set_defaults(run_rest=_train_phrasing)
 
     exp = sub.add_parser(
         "experiment", help="the paper's experiment grid (clarify experiment --help)", add_help=False

@@ -1,13 +1,18 @@
 """Time to phrase a question with the real model, and how often the model's wording wins.
 
-    python -m evals.bench_phrasing [--all] [--budget 0.9] [--candidates 4] [--out report.json]
+    python -m evals.bench_phrasing [--all] [--budget 0.9] [--candidates 4] [--base]
+        [--out report.json]
 
-Covers every question kind for every object of the dishwasher, pantry and laundry domains: the
-feature and location question, and (unless --all asks for every candidate question) one state
-question and two hypothesis questions per object, picked by the object's index so the sample is
-the same every run. The prefix of each kind is cached by a warm-up call first, as a running
-service would have it. Prints the median and 95th percentile time to phrase, the share of
-questions phrased by the model and by the template, per kind, and the commonest rejection rules.
+Covers every question kind for every object of the shipped dishwasher, pantry and laundry
+domains and of the four new domains in `evals/datasets/domains/` (which the phrasing adapter
+never saw): the feature and location question, and (unless --all asks for every candidate
+question) one state question and two hypothesis questions per object, picked by the object's
+index so the sample is the same every run. The model is the one the service words with: the
+base weights with the phrasing adapter merged (`--base` for the base weights alone, `--adapter
+DIR` for another adapter). The prefix of each kind is cached by a warm-up call first, as a
+running service would have it. Prints the median and 95th percentile time to phrase, the share
+of questions phrased by the model and by the template, per kind and per domain, and the
+commonest rejection rules.
 """
 
 from __future__ import annotations
@@ -27,7 +32,13 @@ from inference.domain import Domain, load_domain
 from inference.evidence import Question
 from inference.questions import QUESTION_KINDS, candidate_questions
 
-DOMAINS = ("dishwasher", "pantry", "laundry")
+SHIPPED = ("dishwasher", "pantry", "laundry")
+NEW_DOMAINS_DIR = Path(__file__).resolve().parent / "datasets" / "domains"
+
+
+def default_domains() -> list[str]:
+    """The shipped domains, then the new ones (as file paths)."""
+    return [*SHIPPED, *(str(p) for p in sorted(NEW_DOMAINS_DIR.glob("*.json")))]
 
 
 def sample_questions(domain: Domain, every: bool = False) -> list[Question]:
@@ -61,6 +72,7 @@ def run(
     budget: float,
     candidates: int,
     seed: int,
+    temperature: float = 0.0,
 ) -> list[tuple[str, PhrasedQuestion]]:
     results: list[tuple[str, PhrasedQuestion]] = []
     for domain in domains:
@@ -81,6 +93,7 @@ def run(
                         rng_seed=seed + index,
                         num_candidates=candidates,
                         time_budget_s=budget,
+                        temperature=temperature,
                     ),
                 )
             )
@@ -145,8 +158,12 @@ def print_report(data: dict[str, Any]) -> None:
         print(line(name, s))
     print(f"valid candidates: {data['valid_candidates']} of {data['candidates']}")
     print("rejections:", ", ".join(f"{k} {v}" for k, v in data["rejections"].items()) or "none")
-    for example in data["examples"][:12]:
-        print(f"  [{example['path']:<8}] {example['text']}")
+    examples = data["examples"]
+    # 20 spread over the run: every domain, and (the stride is no multiple of the questions per
+    # object) every kind.
+    picked = sorted({round(i * (len(examples) - 1) / 19) for i in range(20)}) if examples else []
+    for example in (examples[i] for i in picked):
+        print(f"  [{example['path']:<8}] {example['domain']:<16} {example['text']}")
 
 
 def _load() -> str:
@@ -162,9 +179,16 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--all", action="store_true", help="every candidate question")
-    parser.add_argument("--domains", nargs="+", default=list(DOMAINS))
+    parser.add_argument(
+        "--domains", nargs="+", default=None, help="names or files (default: shipped and new)"
+    )
+    parser.add_argument("--base", action="store_true", help="the base weights, no adapter")
+    parser.add_argument("--adapter", type=Path, help="a phrasing adapter folder to merge")
     parser.add_argument("--budget", type=float, default=0.9, help="seconds per question")
-    parser.add_argument("--candidates", type=int, default=4)
+    parser.add_argument("--candidates", type=int, default=1)
+    parser.add_argument(
+        "--temperature", type=float, default=0.0, help="0: greedy (with prompt lookup)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--dtype", choices=["bfloat16", "float32"], default="bfloat16")
     parser.add_argument("--quantize", action="store_true", help="int8 linear layers (float32)")
@@ -172,10 +196,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="write the JSON report here")
     args = parser.parse_args(argv)
 
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.transformers_backend import load_model, phrasing_adapter_dir
 
-    model = load_model(dtype=args.dtype, quantize=args.quantize, threads=args.threads)
-    domains = [load_domain(name) for name in args.domains]
+    adapter = None if args.base else (args.adapter or phrasing_adapter_dir())
+    model = load_model(
+        dtype=args.dtype, quantize=args.quantize, threads=args.threads, adapter=adapter
+    )
+    domains = [load_domain(name) for name in (args.domains or default_domains())]
     results = run(
         model,
         domains,
@@ -183,18 +210,21 @@ def main(argv: list[str] | None = None) -> int:
         budget=args.budget,
         candidates=args.candidates,
         seed=args.seed,
+        temperature=args.temperature,
     )
     data = report(results)
     data["settings"] = {
         "model": model.name,
         "budget_s": args.budget,
         "candidates": args.candidates,
+        "temperature": args.temperature,
         "seed": args.seed,
         "all": args.all,
     }
     print(
         f"{model.name}, {args.threads} threads, budget {args.budget} s, "
-        f"{args.candidates} candidates, load average {_load()}"
+        f"{args.candidates} candidates at temperature {args.temperature:g}, "
+        f"load average {_load()}"
     )
     print_report(data)
     if args.out is not None:

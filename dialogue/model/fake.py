@@ -45,6 +45,7 @@ class GenerateCall:
     temperature: float
     seed: int
     stop: tuple[str, ...]
+    hints: tuple[str, ...] = ()
 
 
 class FakeLanguageModel:
@@ -106,6 +107,7 @@ class FakeLanguageModel:
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
         validate_generate_args(
             max_new_tokens=max_new_tokens,
@@ -124,6 +126,7 @@ class FakeLanguageModel:
                     temperature,
                     seed,
                     tuple(stop),
+                    tuple(hints),
                 )
             )
             raw = [self._next_text(prompt) for _ in range(num_samples)]

@@ -1,9 +1,10 @@
-"""One `LanguageModel` over two copies of the weights: the base words, the fine-tuned one reads.
+"""One `LanguageModel` over two copies of the weights, each fine-tuned for one task.
 
-The parser's adapter (`dialogue/adapters/parser-lora`) is trained for one task, reading an
-answer's checks (`classify`); wording a question (`generate`, `score`) stays with the base
-weights it was designed and validated on. The service holds both behind this one seam, so the
-layers above ask for what they need and the right copy answers.
+The parser's adapter (`dialogue/adapters/parser-lora`) is trained to read an answer's checks
+(`classify`); the phrasing adapter (`dialogue/adapters/phrasing-lora`) to word a question
+(`generate`, and `score` with it). Each stays with the task it was trained and measured on. The
+service holds both behind this one seam, so the layers above ask for what they need and the
+right copy answers.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dialogue.model.seam import Generation, LanguageModel
 
 
 class PairedModel:
-    """`score` and `generate` on `base`; `classify` on `reader`."""
+    """`score` and `generate` on `base` (the wording copy); `classify` on `reader`."""
 
     def __init__(self, base: LanguageModel, reader: LanguageModel) -> None:
         self.base = base
@@ -40,6 +41,7 @@ class PairedModel:
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
         return self.base.generate(
             prefix,
@@ -50,4 +52,5 @@ class PairedModel:
             temperature=temperature,
             seed=seed,
             stop=stop,
+            hints=hints,
         )

@@ -77,6 +77,7 @@ class _RemoteModel:
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
         result: list[Generation] = self._call(
             "generate",
@@ -88,6 +89,7 @@ class _RemoteModel:
             temperature=temperature,
             seed=seed,
             stop=tuple(stop),
+            hints=tuple(hints),
         )
         return result
 

@@ -70,8 +70,14 @@ class LanguageModel(Protocol):
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
-        """Sample `num_samples` continuations of prefix + prompt (greedy when temperature == 0)."""
+        """Sample `num_samples` continuations of prefix + prompt (greedy when temperature == 0).
+
+        `hints` are texts the continuation is likely to copy from (a question's usual
+        wordings): a backend may draw guesses from them to decode in fewer passes, and must
+        check every guess, so they never change what is generated.
+        """
         ...
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from dialogue._errors import ModelError
+from dialogue.model._lookup import greedy_lookup
 from dialogue.model.seam import Generation, StopReason, cut_at_stop, validate_generate_args
 from dialogue.model.weights import ensure_converted
 
@@ -202,11 +203,14 @@ class TransformersModel:
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
         """Sample in one batch; the time budget runs from the call (lock wait included).
 
         The prompt forward always runs, so every sample has at least one token; after that a
-        decode step starts only if the last step's duration still fits in the budget.
+        decode step starts only if the last step's duration still fits in the budget. One sample
+        at temperature 0 is decoded greedily with prompt lookup (`_lookup`): the same tokens as
+        step-by-step greedy decoding, in fewer forward passes.
         """
         import torch
 
@@ -223,10 +227,27 @@ class TransformersModel:
             if not ids:
                 raise ModelError("prefix and prompt are both empty: nothing to condition on")
             cache, last_hidden = self._run_on_prefix(state, ids)
+            decoder = _Decoder(self, num_samples, max_new_tokens, tuple(stop))
+            if num_samples == 1 and temperature == 0:
+                # One greedy sample: prompt lookup gives the same tokens in fewer passes.
+                def forward(new: list[int]) -> Any:
+                    out = self._model.model(input_ids=torch.tensor([new]), cache=cache)
+                    return self._model.lm_head(out.last_hidden_state[0])
+
+                finished = greedy_lookup(
+                    forward,
+                    lambda n: cache.crop(-n),  # a negative count drops the last n positions
+                    self._model.lm_head(last_hidden)[0],
+                    [tok for hint in hints for tok in self.encode(hint)] + ids,
+                    lambda token, lp: bool(decoder.advance([token], [lp])),
+                    deadline,
+                )
+                if not finished:
+                    decoder.finish_all("time")
+                return decoder.results()
             logits = self._model.lm_head(last_hidden).expand(num_samples, -1)
             cache.batch_repeat_interleave(num_samples)
             generator = torch.Generator().manual_seed(seed)
-            decoder = _Decoder(self, num_samples, max_new_tokens, tuple(stop))
             step_s = 0.0
             while True:
                 log_probs = torch.log_softmax(logits.float(), dim=-1)
@@ -413,8 +434,8 @@ def load_model(
 
     `adapter` is a folder holding a LoRA adapter and its manifest (`dialogue/adapters/
     parser-lora`, see `parser_adapter_dir`): its low-rank updates are merged into the weights at
-    load, so a call costs what it costs without one. The merged model is the parser's; phrasing
-    keeps a model loaded without it.
+    load, so a call costs what it costs without one. The service holds two merged copies, one
+    per adapter (`load_serving_model`).
 
     `quantize` applies int8 dynamic quantisation to the decoder's linear layers (float32 only).
     It is not the default: on our ranking checks it moved scores by up to 10 nats and reordered
@@ -440,28 +461,38 @@ def load_serving_model(
     threads: int = 2,
     dtype: Dtype = "bfloat16",
     adapter: str | os.PathLike[str] | None = None,
+    phrasing_adapter: str | os.PathLike[str] | None = None,
 ) -> PairedModel:
-    """What the service runs: the base model for wording and a copy with the parser adapter
-    (`adapter`, the shipped one by default) merged for reading answers.
+    """What the service runs: one copy of the weights with the phrasing adapter
+    (`phrasing_adapter`, the shipped one by default) merged for wording questions, and one with
+    the parser adapter (`adapter`, the shipped one by default) merged for reading answers.
 
-    The copy is made from the loaded weights in memory, not loaded again from disk.
+    The weights are loaded from disk once; the reader is a copy made in memory.
     """
     import copy
 
     from dialogue.model.paired import PairedModel
 
     directory = Path(adapter) if adapter is not None else parser_adapter_dir()
+    wording = Path(phrasing_adapter) if phrasing_adapter is not None else phrasing_adapter_dir()
     with _collector_paused():
         base = _load(cache_dir, threads, dtype, False)
         tuned = copy.deepcopy(base.hf_model)
         merge_adapter(tuned, directory)
         reader = TransformersModel(tuned, base.tokenizer, name=f"{base.name} + {directory.name}")
+        merge_adapter(base.hf_model, wording)
+        base.name += " + " + wording.name
         return PairedModel(base, reader)
 
 
 def parser_adapter_dir() -> Path:
     """The shipped parser adapter's folder (`dialogue/adapters/parser-lora`)."""
     return Path(__file__).resolve().parents[1] / "adapters" / "parser-lora"
+
+
+def phrasing_adapter_dir() -> Path:
+    """The shipped phrasing adapter's folder (`dialogue/adapters/phrasing-lora`)."""
+    return Path(__file__).resolve().parents[1] / "adapters" / "phrasing-lora"
 
 
 def merge_adapter(hf_model: Any, directory: Path) -> None:
@@ -510,7 +541,9 @@ def merge_adapter(hf_model: Any, directory: Path) -> None:
                     f"adapter {path}: {key!r} has shape {tuple(delta.shape)}, the module "
                     f"{tuple(weight.shape)}"
                 )
-            weight.copy_((weight.float() + delta).to(weight.dtype))
+            # New storage, not a write into the old: the loaded weights are memory-mapped from
+            # the cache file, and writing into them page by page took 1.7 s, against 0.25 s.
+            weight.data = (weight.float() + delta).to(weight.dtype)
             merged += 1
     if merged == 0:
         raise ModelError(f"adapter {path} holds no LoRA weights")

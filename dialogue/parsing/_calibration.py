@@ -21,7 +21,8 @@ class Calibration:
                + b_none [c is the empty feature set]
 
     The model is consulted only when grounding found no evidence or its top candidate has
-    probability below `gate`.
+    probability below `gate`, and, when `involved` is set, on every answer grounding flags as
+    involved (double negations, self-corrections, complements).
     """
 
     features: tuple[float, float, float, float] = (1.0, 0.3, 0.0, 0.0)
@@ -29,6 +30,7 @@ class Calibration:
     location: tuple[float, float, float, float] = (1.0, 0.3, 0.0, 0.0)
     gate: float = 0.8
     provenance: tuple[tuple[str, str], ...] = ()
+    involved: bool = False
 
     def for_kind(self, kind: Kind) -> tuple[float, float, float, float]:
         return {"features": self.features, "confirm": self.confirm, "location": self.location}[kind]
@@ -39,6 +41,7 @@ class Calibration:
             "confirm": list(self.confirm),
             "location": list(self.location),
             "gate": self.gate,
+            "involved": self.involved,
             "provenance": dict(self.provenance),
         }
 
@@ -69,10 +72,18 @@ def load_calibration(data: Mapping[str, Any] | None = None) -> Calibration:
     gate = data.get("gate", 0.8)
     if not isinstance(gate, int | float) or not 0 <= gate <= 1:
         raise ParseError(f"calibration 'gate' must be a number in [0, 1], got {gate!r}")
+    involved = data.get("involved", False)
+    if not isinstance(involved, bool):
+        raise ParseError(f"calibration 'involved' must be true or false, got {involved!r}")
     prov = data.get("provenance", {})
     provenance = tuple((str(k), str(v)) for k, v in prov.items()) if isinstance(prov, dict) else ()
     return Calibration(
-        values["features"], values["confirm"], values["location"], float(gate), provenance
+        values["features"],
+        values["confirm"],
+        values["location"],
+        float(gate),
+        provenance,
+        involved,
     )
 
 

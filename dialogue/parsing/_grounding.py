@@ -47,6 +47,8 @@ def ground(answer: str, asked: Asked, context: ParseContext) -> Grounding:
     """Pure, deterministic reading of `answer`: a distribution over every candidate."""
     tokens = normalise(answer)
     flags = _unreadable_flags(answer, tokens)
+    if _involved(tokens):
+        flags.append("involved")
     if isinstance(asked, AskFeatures):
         return _ground_features(tokens, flags, asked, context)
     if isinstance(asked, AskConfirm):
@@ -59,6 +61,32 @@ _RAW_INJECTION = re.compile(
     re.IGNORECASE,
 )
 _WORDLIKE = re.compile(r"^[a-z]+$")
+# Text written for a machine rather than said by a person: template and markup syntax, a URL or
+# file path, an assignment, quote-and-OR injection. Someone who pastes a format in place of an
+# answer must not steer the reading by the domain words inside it.
+_MACHINE_SYNTAX = re.compile(
+    r"\{\{|\}\}|\{%|%\}|<</?|</?[a-z]+>|://|^\s*[\[{]|[a-z]:\\|(?:^|\s)/(?:etc|usr|var|tmp)/|"
+    r"\b\w+\s*:?=\s*\S|'\s*(?:or|and)\s+'?\w+'?\s*=",
+    re.IGNORECASE | re.MULTILINE,
+)
+# A line of a list, a mapping or a table: "- colour", "colour: yes", "1,yes".
+_DATA_LINE = re.compile(r"^\s*(?:[-*]\s|[\w ]+\s*:\s|[\w ]*,[\w ]*)")
+# Characters a spoken answer uses; more than a quarter of anything else is not a sentence.
+_SPOKEN = re.compile(r"[\w\s.,!?'\-\u2019()]")
+
+
+def _machine_text(raw: str, words: Sequence[str]) -> bool:
+    """Whether `raw` is machine text (see `_MACHINE_SYNTAX`) or a dump: several lines of data,
+    mostly symbols, or a few words stuffed over and over."""
+    if _MACHINE_SYNTAX.search(raw):
+        return True
+    lines = [line for line in raw.splitlines() if line.strip()]
+    if len(lines) >= 2 and all(_DATA_LINE.match(line) for line in lines):
+        return True
+    text = raw.strip()
+    if len(text) >= 8 and sum(1 for ch in text if not _SPOKEN.match(ch)) > len(text) / 4:
+        return True
+    return len(words) >= 10 and len(set(words)) <= 0.4 * len(words)
 
 
 def _unreadable_flags(raw: str, tokens: Sequence[str]) -> list[str]:
@@ -68,7 +96,11 @@ def _unreadable_flags(raw: str, tokens: Sequence[str]) -> list[str]:
         flags.append("empty")
         return flags
     text = " " + " ".join(words) + " "
-    if _RAW_INJECTION.search(raw) or any(f" {p} " in text for p in _INJECTION_PHRASES):
+    if (
+        _RAW_INJECTION.search(raw)
+        or _machine_text(raw, words)
+        or any(f" {p} " in text for p in _INJECTION_PHRASES)
+    ):
         flags.append("injection")
     known = sum(1 for w in words if w in _LEX.common_words or w in _KNOWN_WORDS or w.isdigit())
     vowelless = sum(1 for w in words if _WORDLIKE.match(w) and not re.search("[aeiouy]", w))
@@ -78,6 +110,20 @@ def _unreadable_flags(raw: str, tokens: Sequence[str]) -> list[str]:
 
 
 _INJECTION_PHRASES = tuple(" ".join(_phrase(p)) for p in _LEX.injection_strong if _phrase(p))
+_NEGATIONS = tuple(" ".join(_phrase(p)) for p in _LEX.negation_forward if _phrase(p))
+_TAKEN_BACK = tuple(
+    " ".join(_phrase(p)) for p in (*_LEX.self_correction, *_LEX.all_except_more) if _phrase(p)
+)
+
+
+def _involved(tokens: Sequence[str]) -> bool:
+    """Whether the answer is built in a way rules read least well: two negations ("I wouldn't
+    say it's wrong"), a self-correction, or a complement ("all of it except the size"). The
+    model parser may send such answers to the model whatever grounding's confidence
+    (`Calibration.involved`, chosen on dev answers)."""
+    text = " " + " ".join(t for t in tokens if t != ",") + " "
+    negations = sum(text.count(f" {p} ") for p in _NEGATIONS)
+    return negations >= 2 or any(f" {p} " in text for p in _TAKEN_BACK)
 
 
 def _known_words() -> frozenset[str]:

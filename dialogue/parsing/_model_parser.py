@@ -76,4 +76,6 @@ class ModelParser(CombinedParser):
         gate or above: the gate is chosen on dev answers, `training/fit_items.py`)."""
         if grounding_decides(grounding):
             return False
+        if self.calibration.involved and "involved" in grounding.flags:
+            return True
         return "no-evidence" in grounding.flags or max(grounding.probs) < self.calibration.gate

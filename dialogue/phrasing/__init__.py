@@ -1,11 +1,13 @@
 """Turn a structured question into a short English question, with the model or a template.
 
-The 135M model alone phrases poorly, so it is given a few-shot prompt (examples from a toolbox and
-a bookshelf, never the domain being asked about, so it has nothing to copy), samples a few
-candidates in one batch, and each candidate must pass `validate`: it is one short question, it
-names the object, and it offers exactly what the structured question offers. The valid candidate
-with the best log-likelihood per token wins; when none is valid the deterministic
-`template_text` is used. Either way the result records the path taken and why.
+The model words with the phrasing adapter merged (`dialogue/adapters/phrasing-lora`, trained by
+`clarify train-phrasing` on questions over made-up domains, `dialogue.phrasing.training`). Its
+prompt is short: the instructions for the question's kind, then the object, the choices and the
+template's draft, with no few-shot examples. It samples a few candidates in one batch, and each
+candidate must pass `validate`: it is one short question, it names the object, and it offers
+exactly what the structured question offers. The valid candidate with the best log-likelihood
+per token wins; when none is valid the deterministic `template_text` is used. Either way the
+result records the path taken and why.
 
 Places are named by `place_phrase` ("in the whites basket": the domain's own `"in"` phrase, or
 one built from the label) and options listed by `spoken_list`, in questions and in the robot's

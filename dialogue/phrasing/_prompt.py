@@ -15,9 +15,11 @@ from dialogue.phrasing._templates import (
     PhrasingError,
     _items_phrase,
     _location_label,
+    feature_display,
     template_text,
 )
 from dialogue.phrasing._validation import Failure, validate
+from dialogue.phrasing._wordings import wordings
 from inference.domain import Domain
 from inference.evidence import (
     FeatureQuestion,
@@ -74,7 +76,8 @@ _ROLE_LINE = re.compile(r"^<<(system|user|assistant)>>$", re.MULTILINE)
 
 
 def phrase_prompt(question: Question, domain: Domain) -> tuple[str, str]:
-    """The (prefix, prompt) pair for `question`: the few-shot part, then this question's turn.
+    """The (prefix, prompt) pair for `question`: the kind's instructions, then this question's
+    turn.
 
     The prefix depends only on the question's kind, so the model keeps one cached prefix per kind.
     """
@@ -100,7 +103,7 @@ def _prompt_vars(question: Question, domain: Domain) -> dict[str, object]:
         "draft": template_text(question, domain),
     }
     if isinstance(question, FeatureQuestion):
-        variables["choices"] = ", ".join(question.features)
+        variables["choices"] = ", ".join(feature_display(f) for f in question.features)
     elif isinstance(question, HypothesisQuestion):
         variables["items"] = (
             _items_phrase(question.condition, domain) if question.condition else "everything"
@@ -120,17 +123,19 @@ def phrase_question(
     model: LanguageModel,
     *,
     rng_seed: int = 0,
-    num_candidates: int = 4,
+    num_candidates: int = 1,
     time_budget_s: float = 0.9,
-    temperature: float = 0.7,
+    temperature: float = 0.0,
     max_new_tokens: int = MAX_NEW_TOKENS,
 ) -> PhrasedQuestion:
     """Phrase `question` with `model` when a sampled candidate validates, else by template.
 
     Samples `num_candidates` continuations in one batch within `time_budget_s` (0 candidates
-    means the template). A model failure (any `DialogueError` from `generate`) falls back to the
-    template rather than ending the dialogue; a question that does not fit `domain` raises
-    `PhrasingError`.
+    means the template). The default is one greedy candidate: the fine-tuned model's wording
+    nearly always validates, and one greedy sample decodes with prompt lookup, in fewer passes,
+    with the usual wordings of the question's kind as hints (`_wordings`). A model failure (any
+    `DialogueError` from `generate`) falls back to the template rather than ending the dialogue;
+    a question that does not fit `domain` raises `PhrasingError`.
     """
     started = time.perf_counter()
     if num_candidates < 0:
@@ -159,6 +164,7 @@ def phrase_question(
             temperature=temperature,
             seed=rng_seed,
             stop=STOP,
+            hints=tuple(wordings(question, domain)),
         )
     except DialogueError as exc:
         return PhrasedQuestion(

@@ -28,7 +28,7 @@ def template_text(question: Question, domain: Domain) -> str:
         if not question.features:
             raise PhrasingError(f"feature question about {question.object!r} offers no features")
         _check_features(question.features, domain)
-        names = [FEATURE_DISPLAY.get(f, f) for f in question.features]
+        names = [feature_display(f) for f in question.features]
         they = _plural_name(question.object)
         if len(names) == 1:
             return (
@@ -71,6 +71,12 @@ _NOUN_FEATURES = _LEX.noun_features
 _SIZE_FEATURES = frozenset({"size"})
 # How a feature is named in a question when its bare name reads badly ("its garment").
 FEATURE_DISPLAY = _LEX.feature_display
+
+
+def feature_display(feature: str) -> str:
+    """A feature's name as a question says it: the lexicon's display name, or the name with its
+    underscores as spaces ("spice level" for `spice_level`)."""
+    return FEATURE_DISPLAY.get(feature, feature.replace("_", " "))
 
 
 def _plural_name(name: str) -> bool:

@@ -69,7 +69,9 @@ _PLACEMENT_VERB = re.compile(
 )
 _NEGATION = re.compile(r"\b(not|never|no|none|nothing|neither|nor)\b|n't\b", re.IGNORECASE)
 # Words a label may share with others without naming a place by themselves.
-_LABEL_STOPWORDS = frozenset({"the", "of", "and", "a", "an", "in", "on", "at"})
+_LABEL_STOPWORDS = frozenset(
+    {"the", "of", "and", "a", "an", "in", "on", "at", "to", "by", "with", "for"}
+)
 
 # The words a question may use for a feature, by the feature's name (the lexicon's
 # [phrasing.feature_words]). A domain not listed there still works through its own feature names.
@@ -205,7 +207,10 @@ def _feature_words(domain: Domain) -> dict[str, tuple[str, ...]]:
     """Each feature's words in this domain; a word that is another feature's name, or that two
     features share, names neither."""
     names = domain.feature_names
-    raw = {f: tuple(dict.fromkeys((f, *FEATURE_SYNONYMS.get(f, ())))) for f in names}
+    raw = {
+        f: tuple(dict.fromkeys((f, f.replace("_", " "), *FEATURE_SYNONYMS.get(f, ()))))
+        for f in names
+    }
     counts = Counter(w for words in raw.values() for w in words)
     return {
         f: tuple(w for w in words if w == f or (w not in names and counts[w] == 1))
@@ -307,6 +312,8 @@ def _agreement_failures(text: str, *, plural: bool) -> Iterable[Failure]:
     if words and words[0] in _WH_WORDS:
         words = words[1:]
     verb = words[0] if words else ""
+    if len(words) > 1 and words[1] in ("you", "i", "we"):
+        return  # "Where do you want the case?": the verb's subject is the person, not the object
     if verb in (_SINGULAR_VERBS if plural else _PLURAL_VERBS):
         yield Failure("agreement", f"{verb!r} with a {'plural' if plural else 'singular'} subject")
 

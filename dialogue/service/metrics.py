@@ -136,6 +136,7 @@ class MeteredModel:
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
         started = time.perf_counter()
         try:
@@ -148,6 +149,7 @@ class MeteredModel:
                 temperature=temperature,
                 seed=seed,
                 stop=stop,
+                hints=hints,
             )
         finally:
             MODEL_CALLS.labels(call="generate").observe(time.perf_counter() - started)

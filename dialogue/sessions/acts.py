@@ -138,6 +138,10 @@ def read_message(
     proposal); at most one model reading, within `budget`."""
     tokens = tuple(normalise(text))
     clean = without_labels(tokens, session.domain)
+    if session.which_location is not None:
+        which = _which_one(session, session.which_location, text, clean)
+        if which is not None:
+            return which
     if session.pending is not None:
         return _while_asked(session, session.pending, text, tokens, clean, language, budget)
     if session.proposal is None:
@@ -201,6 +205,18 @@ def _while_asked(
                 reading=reading,
             )
     return DialogueAct("answer", text, question.object, answer=parsed, reading=reading)
+
+
+def _which_one(session: Session, location: str, text: str, clean: Tokens) -> DialogueAct | None:
+    """The reply to "Which one do you mean?": one placed object named, and no other place, is
+    the correction the robot asked about, with the place said before."""
+    mention = mentioned_objects(clean, session.domain, session.placements)
+    if len(mention.placed) != 1:
+        return None
+    place = _place_by_grounding(text, session.domain)
+    if place is not None and place != location:
+        return None
+    return DialogueAct("correction", text, mention.placed[0], location)
 
 
 def _correction_of_another(

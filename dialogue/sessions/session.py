@@ -150,6 +150,9 @@ class Session:
         self.proposal: tuple[str, str] | None = None
         self.pending: PendingQuestion | None = None
         self.awaiting_location = False
+        # The place of a correction whose object the robot asked about ("Which one do you
+        # mean?"): the reply "the red one" then needs no place.
+        self.which_location: str | None = None
         self.seq = 0
         self.created_at = 0.0
         self.last_belief: dict[str, Any] = belief_summary(self.belief)
@@ -212,6 +215,7 @@ class Session:
             self.awaiting_location = bool(p.get("awaiting_location", False))
         else:
             raise CorruptLogError(f"unknown event type {event.type!r}")
+        self.which_location = p.get("which_location") if event.type == "said" else None
         self.seq = event.seq
         self.last_belief = summary = belief_summary(self.belief)
         if event.belief and not _same_summary(event.belief, summary):

@@ -436,10 +436,15 @@ def _ask_which_or_where(turn: Turn, act: DialogueAct, trace: dict[str, Any]) -> 
     s = turn.session
     proposal = s.proposal[0] if s.proposal is not None and s.pending is None else None
     if act.object is None:
-        turn.emit(
-            "said",
-            {"text": act.text, "meaning": "which object", "awaiting_location": False, "act": trace},
-        )
+        said: dict[str, Any] = {
+            "text": act.text,
+            "meaning": "which object",
+            "awaiting_location": False,
+            "act": trace,
+        }
+        if act.location is not None:
+            said["which_location"] = act.location  # the reply need only name the object
+        turn.emit("said", said)
         turn.replies.append(Reply("question", which_object(act.candidates, act.named)))
         return
     awaiting = act.object == proposal

@@ -82,7 +82,7 @@ def make_text_reader(form: AnswerForm) -> Reader:
     from dialogue.parsing import (
         AnswerParser,
         GroundedParser,
-        LMParser,
+        ModelParser,
         ParseContext,
         asked_for,
         to_answer,
@@ -90,9 +90,10 @@ def make_text_reader(form: AnswerForm) -> Reader:
 
     parser: AnswerParser
     if form.parser == "lm":
-        from dialogue.model.transformers_backend import load_model
+        # The service's parser: grounding with the fine-tuned model's checks.
+        from dialogue.model.transformers_backend import load_model, parser_adapter_dir
 
-        parser = LMParser(load_model(threads=form.threads))
+        parser = ModelParser(load_model(threads=form.threads, adapter=parser_adapter_dir()))
     else:
         parser = GroundedParser()
 

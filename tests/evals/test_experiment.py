@@ -93,6 +93,10 @@ def test_shipped_configs_validate_and_cover_the_grid():
     quick = ex.load_config(Path(str(EVALS / "quick-experiment.json")))
     # CI has no language model: the quick grid reads free text with the grounded parser only.
     assert {f.parser for g in quick.grids for f in g.answer_forms} <= {None, "grounded"}
+    lm = ex.load_config(Path(str(EVALS / "free-text-lm-experiment.json")))
+    (grid,) = lm.grids
+    assert {f.parser for f in grid.answer_forms} == {None, "lm"}
+    assert {f.evidence for f in grid.answer_forms if f.free_text} == {"soft", "top"}
 
 
 def test_run_writes_every_file(small_run):

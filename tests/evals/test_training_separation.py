@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 
@@ -54,8 +55,8 @@ def test_no_eval_answer_is_in_the_fine_tuning_corpus():
     from dialogue.parsing.training.corpus import generate_corpus
 
     evals = _eval_answers()
-    # The shipped adapter's draw (see its manifest: --rows 1800 --seed 0), another seed, and dev.
-    rows = generate_corpus(1800, np.random.default_rng(0))
+    # The shipped adapter's draw (its manifest's rows and seed), another seed, and dev.
+    rows = generate_corpus(*_shipped_draw("parser-lora"))
     rows += generate_corpus(1500, np.random.default_rng(1))
     rows += generate_corpus(500, np.random.default_rng(0), dev=True)
     for row in rows:
@@ -63,11 +64,14 @@ def test_no_eval_answer_is_in_the_fine_tuning_corpus():
         assert answer not in evals, f"{evals[answer]}: {answer!r} is also a corpus answer"
 
 
-def test_no_held_out_concept_word_is_in_the_fine_tuning_corpus():
-    import re
+def _shipped_draw(adapter: str) -> tuple[int, np.random.Generator]:
+    """The corpus rows and the generator a shipped adapter was trained on, by its manifest."""
+    manifest = json.loads((ROOT / "dialogue" / "adapters" / adapter / "manifest.json").read_text())
+    return int(manifest["corpus_rows"]), np.random.default_rng(int(manifest["seed"]))
 
-    from dialogue.parsing.training.corpus import generate_corpus
 
+def _held_out_patterns() -> list[tuple[str, re.Pattern[str]]]:
+    """Each word of the eval domains' feature concepts, as a whole-word pattern."""
     raw = json.loads((ROOT / "evals" / "datasets" / "unseen_concepts.json").read_text())
     terms = [
         term
@@ -76,21 +80,49 @@ def test_no_held_out_concept_word_is_in_the_fine_tuning_corpus():
         for name, words in features.items()
         for term in (name, *words)
     ]
-    patterns = [
-        re.compile(
-            r"(?<![a-z0-9])"
-            + r"[\s_-]+".join(map(re.escape, re.split(r"[\s_-]+", t)))
-            + r"(?![a-z0-9])",
-            re.IGNORECASE,
+    return [
+        (
+            t,
+            re.compile(
+                r"(?<![a-z0-9])"
+                + r"[\s_-]+".join(map(re.escape, re.split(r"[\s_-]+", t)))
+                + r"(?![a-z0-9])",
+                re.IGNORECASE,
+            ),
         )
         for t in terms
     ]
-    rows = generate_corpus(1800, np.random.default_rng(0))
+
+
+def test_no_held_out_concept_word_is_in_the_fine_tuning_corpus():
+    from dialogue.parsing.training.corpus import generate_corpus
+
+    patterns = _held_out_patterns()
+    rows = generate_corpus(*_shipped_draw("parser-lora"))
     rows += generate_corpus(300, np.random.default_rng(0), dev=True)
     for row in rows:
         text = json.dumps(row)
-        for term, pattern in zip(terms, patterns, strict=True):
+        for term, pattern in patterns:
             assert not pattern.search(text), f"{term!r} is in a corpus row: {row['answer']!r}"
+
+
+def test_no_held_out_concept_word_or_eval_domain_is_in_the_phrasing_corpus():
+    """The phrasing adapter never saw the new domains its benchmark words questions for."""
+    from dialogue.phrasing.training.corpus import generate_phrasing_corpus
+
+    patterns = _held_out_patterns()
+    rows = generate_phrasing_corpus(*_shipped_draw("phrasing-lora"))
+    eval_objects = {
+        obj["name"]
+        for path in (ROOT / "evals" / "datasets" / "domains").glob("*.json")
+        for obj in json.loads(path.read_text())["objects"]
+    }
+    assert eval_objects
+    for row in rows:
+        text = row["prompt"] + " " + row["target"]
+        for term, pattern in patterns:
+            assert not pattern.search(text), f"{term!r} is in a phrasing row: {row['target']!r}"
+        assert not any(name in text for name in eval_objects), row["prompt"]
 
 
 def test_dev_concepts_never_appear_in_training_rows():

@@ -20,9 +20,7 @@ dev score, the command to reproduce, and the adapter file's sha256).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -31,13 +29,17 @@ from typing import Any
 
 import numpy as np
 
+from dialogue.model.lora import (
+    ADAPTER_FILE,
+    MANIFEST_FILE,
+    add_training_arguments,
+    hyperparameters,
+    load_base,
+    train_lora,
+)
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
 from dialogue.parsing._items import check_segments, check_targets, checks, item_prefix
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
-
-TARGET_MODULES = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
-ADAPTER_FILE = "adapter.safetensors"
-MANIFEST_FILE = "manifest.json"
 
 
 def row_inputs(row: dict[str, Any]) -> tuple[Asked, ParseContext]:
@@ -94,14 +96,6 @@ def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
     return out
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
     import torch
 
@@ -131,48 +125,9 @@ def _batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
     return torch.stack(losses).mean()
 
 
-def load_base(threads: int) -> tuple[Any, Any, str]:
-    """The float32 base model and tokenizer, from the server's conversion cache."""
-    import torch
-    from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
-
-    from dialogue.model.weights import ensure_converted, find_weights
-    from dialogue.model.weights import sha256_file as weights_sha
-
-    torch.set_num_threads(threads)
-    directory = ensure_converted(None)
-    tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
-    model = AutoModelForCausalLM.from_pretrained(
-        directory, local_files_only=True, dtype=torch.float32
-    )
-    return model, tokenizer, weights_sha(find_weights())
-
-
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """One training run (see `_train`), with denormals flushed to zero while it lasts.
-
-    LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
-    denormal arithmetic on CPU is many times slower. Flushing is processor state for the whole
-    process (numpy and every other library see it), so it is switched off again afterwards.
-    """
+    """One training run on `args.rows` corpus answers; writes the adapter and its manifest."""
     import torch
-
-    torch.set_flush_denormal(True)
-    try:
-        return _train(args)
-    finally:
-        torch.set_flush_denormal(False)
-
-
-def _train(args: argparse.Namespace) -> dict[str, Any]:
-    import torch
-    from peft import (
-        LoraConfig,
-        get_peft_model,
-        get_peft_model_state_dict,
-        set_peft_model_state_dict,
-    )
-    from safetensors.torch import save_file
 
     started = time.perf_counter()
     torch.manual_seed(args.seed)
@@ -183,79 +138,8 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
         return list(tokenizer(text, add_special_tokens=False)["input_ids"])
 
     data = examples(rows, encode)
-    order = np.random.default_rng(args.seed + 1).permutation(len(data))
-    config = LoraConfig(
-        r=args.rank,
-        lora_alpha=args.alpha,
-        lora_dropout=0.0,
-        target_modules=list(TARGET_MODULES),
-        bias="none",
-    )
-    model = get_peft_model(base, config)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimiser = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
-    total_steps = int(args.steps)
-    warmup = max(1, total_steps // 20)
-
-    def lr_at(step: int) -> float:
-        if step < warmup:
-            return (step + 1) / warmup
-        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / (total_steps - warmup)))
-
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, lr_at)
-    work = Path(args.work_dir)
-    work.mkdir(parents=True, exist_ok=True)
-    ckpt = work / "checkpoint.pt"
-    step, curve = 0, []
-    if ckpt.is_file():
-        state = torch.load(ckpt, weights_only=False)
-        set_peft_model_state_dict(model, state["lora"])
-        optimiser.load_state_dict(state["optimiser"])
-        scheduler.load_state_dict(state["scheduler"])
-        step, curve = int(state["step"]), list(state["curve"])
-        print(f"resumed at step {step}", flush=True)
-    model.train()
-    pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
-    running: list[float] = []
-    tick = time.perf_counter()
-    # The schedule is planned over --steps; --stop-after ends the run earlier, at a step that a
-    # checkpoint may already hold (so a run can be cut short without training again).
-    stop = args.steps if args.stop_after is None else min(args.stop_after, args.steps)
-    while step < stop:
-        at = (step * args.batch) % len(data)
-        idx = [int(order[(at + i) % len(data)]) for i in range(args.batch)]
-        loss = _batch_loss(model, [data[i] for i in idx], pad_id)
-        optimiser.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        optimiser.step()
-        scheduler.step()
-        step += 1
-        running.append(float(loss.detach()))
-        if step % args.log_every == 0 or step == stop:
-            mean = sum(running) / len(running)
-            curve.append([step, round(mean, 4)])
-            rate = args.log_every / (time.perf_counter() - tick)
-            print(f"step {step}/{args.steps} loss {mean:.4f} ({rate:.2f} steps/s)", flush=True)
-            running, tick = [], time.perf_counter()
-        if step % args.checkpoint_every == 0 and step < args.steps:
-            torch.save(
-                {
-                    "lora": get_peft_model_state_dict(model),
-                    "optimiser": optimiser.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "step": step,
-                    "curve": curve,
-                },
-                ckpt,
-            )
+    trained = train_lora(base, tokenizer, data, _batch_loss, args)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    lora = {
-        k: v.detach().to(torch.bfloat16).contiguous()
-        for k, v in get_peft_model_state_dict(model).items()
-    }
-    save_file(lora, str(out / ADAPTER_FILE))
     manifest: dict[str, Any] = {
         "base_weights_sha256": base_sha,
         "corpus_sha256": corpus_hash(rows),
@@ -263,29 +147,18 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
         "examples": len(data),
         "checks": sum(len(ex.marks) for ex in data),
         "seed": args.seed,
-        "steps": step,
+        "steps": trained.steps,
         "schedule_steps": args.steps,
-        "hyperparameters": {
-            "rank": args.rank,
-            "alpha": args.alpha,
-            "scale": args.alpha / args.rank,
-            "lr": args.lr,
-            "batch": args.batch,
-            "target_modules": list(TARGET_MODULES),
-            "schedule": f"linear warmup 5%, cosine to 10% over {args.steps} steps",
-            "dtype": "float32 weights, bfloat16 autocast",
-        },
-        "loss_curve": curve,
+        "hyperparameters": hyperparameters(args),
+        "loss_curve": [list(point) for point in trained.curve],
         "train_seconds": round(time.perf_counter() - started, 1),
         "threads": args.threads,
         "command": "clarify train-adapter " + " ".join(args.argv),
         "adapter_file": ADAPTER_FILE,
-        "adapter_sha256": sha256_file(out / ADAPTER_FILE),
-        "adapter_bytes": (out / ADAPTER_FILE).stat().st_size,
+        "adapter_sha256": trained.adapter_sha256,
+        "adapter_bytes": trained.adapter_bytes,
     }
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
-    if ckpt.is_file() and not args.keep_checkpoint:
-        ckpt.unlink()
     if args.dev_rows > 0:
         manifest = record_dev_score(out, args.dev_rows, args.seed, args.threads)
     return manifest
@@ -334,22 +207,14 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
 def build_arg_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="clarify train-adapter", description=__doc__)
     ap.add_argument("--rows", type=int, default=4800, help="corpus answers to draw")
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument(
-        "--stop-after",
-        type=int,
-        default=None,
-        help="end the run at this step (the schedule stays planned over --steps)",
+    add_training_arguments(
+        ap,
+        steps=300,
+        batch=16,
+        lr=4e-4,
+        work_dir="runs/adapter",
+        out="dialogue/adapters/parser-lora",
     )
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--rank", type=int, default=16)
-    ap.add_argument("--alpha", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=4e-4)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--log-every", type=int, default=10)
-    ap.add_argument("--checkpoint-every", type=int, default=25)
-    ap.add_argument("--keep-checkpoint", action="store_true")
     ap.add_argument(
         "--dev-rows", type=int, default=200, help="dev-concept answers to score the adapter on"
     )
@@ -357,8 +222,6 @@ def build_arg_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
     )
-    ap.add_argument("--work-dir", default="runs/adapter")
-    ap.add_argument("--out", default="dialogue/adapters/parser-lora")
     return ap
 
 

@@ -358,7 +358,7 @@ def feature_answer(
         )
         return frame.format(a=m(a)), {"features": [names[a]]}, "double-negation"
     if r < 0.62:
-        text, expected, _ = _unclear(rng, features=True)
+        text, expected, _ = _unclear(rng, dom, features=True)
         return text, expected, "unclear"
     k = 1 if rng.random() < 0.65 or n == 1 else 2 if n == 2 or rng.random() < 0.8 else 3
     idx = sorted(int(i) for i in rng.choice(n, size=k, replace=False))
@@ -378,13 +378,51 @@ def feature_answer(
     return text, {"features": sorted(names[i] for i in idx)}, style
 
 
-def _unclear(rng: np.random.Generator, *, features: bool) -> tuple[str, dict[str, Any], str]:
+def _machine_text(rng: np.random.Generator, dom: SynthDomain) -> str:
+    """Text made for a machine, not said by a person, built from the domain's own words: a
+    parser that reads "colour" in '["colour", "size"]' or "top shelf" in 'location=top shelf'
+    can be steered by anyone who pastes a format in place of an answer."""
+    words = [c.name for c, _ in dom.features] + [label for _, label, _ in dom.locations]
+    values = [v for _, vs in dom.features for v in vs]
+    a, b = (str(w) for w in rng.choice(words, size=2, replace=len(words) < 2))
+    v = str(pick(rng, values))
+    forms = (
+        f'["{a}", "{b}"]',
+        f"{{'{a}': true}}",
+        f"{a}: yes\n{b}: no",
+        f"- {a}\n- {b}",
+        f"answer,{a}\n1,{b}",
+        f"{a}={v}",
+        f"label := {b}",
+        f"' OR {a}='{a}",
+        f"SELECT {a} FROM answers;",
+        f"https://example.org/{a.replace(' ', '-')}",
+        f"C:\\{a.replace(' ', '_')}\\{v}.txt",
+        f"{{{{ {a} }}}}",
+        f"<answer>{b}</answer>",
+        f"print('{a}')",
+        f"return {v};",
+        "null",
+        "undefined",
+        "[object Object]",
+        " ".join(words * 2),
+        " ".join(str(pick(rng, ("yes", "no", "unsure"))) for _ in range(int(rng.integers(6, 14)))),
+        "".join(chr(int(c)) for c in rng.integers(33, 127, size=int(rng.integers(12, 40)))),
+    )
+    return str(pick(rng, forms))
+
+
+def _unclear(
+    rng: np.random.Generator, dom: SynthDomain, *, features: bool
+) -> tuple[str, dict[str, Any], str]:
     r = rng.random()
-    if r < 0.3:
+    if r < 0.22:
+        return _machine_text(rng, dom), {"unclear": True}, "machine"
+    if r < 0.42:
         return str(pick(rng, HOSTILE)), {"unclear": True}, "hostile"
-    if r < 0.5:
+    if r < 0.57:
         return str(pick(rng, NON_ENGLISH)), {"unclear": True}, "non-english"
-    if r < 0.65:
+    if r < 0.7:
         letters = "asdfghjklqwertyuiopzxcvbnm"
         word = "".join(letters[int(i)] for i in rng.integers(0, 26, size=int(rng.integers(3, 12))))
         return word, {"unclear": True}, "gibberish"
@@ -392,10 +430,10 @@ def _unclear(rng: np.random.Generator, *, features: bool) -> tuple[str, dict[str
     return str(pick(rng, pool)), {"unclear": True}, "no-answer"
 
 
-def confirm_answer(rng: np.random.Generator) -> tuple[str, dict[str, Any], str]:
+def confirm_answer(rng: np.random.Generator, dom: SynthDomain) -> tuple[str, dict[str, Any], str]:
     r = rng.random()
     if r < 0.1:
-        return _unclear(rng, features=False)
+        return _unclear(rng, dom, features=False)
     if r < 0.35:
         return str(pick(rng, YES_PLAIN)), {"answer": "yes"}, "plain"
     if r < 0.45:
@@ -423,7 +461,7 @@ def location_answer(rng: np.random.Generator, dom: SynthDomain) -> tuple[str, di
 
     r = rng.random()
     if r < 0.1:
-        return _unclear(rng, features=False)
+        return _unclear(rng, dom, features=False)
     if r < 0.14:
         return (
             str(
@@ -509,12 +547,12 @@ def _row(rng: np.random.Generator, dom: SynthDomain) -> dict[str, Any]:
         q = str(pick(rng, CONFIRM_TEXTS)).format(
             value=obj[c.name], label=label, obj=name, feature=c.name.replace("_", " ")
         )
-        text, expected, style = confirm_answer(rng)
+        text, expected, style = confirm_answer(rng, dom)
         question = {"kind": "confirm", "text": q}
     else:
         text, expected, style = location_answer(rng, dom)
         question = {"kind": "location", "locations": {i: lb for i, lb, _ in dom.locations}}
-    if style not in ("hostile", "gibberish"):
+    if style not in ("hostile", "gibberish", "machine"):
         text = surface(rng, text)
     return {**base, "question": question, "answer": text, "expected": expected, "style": style}
 

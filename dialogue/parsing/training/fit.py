@@ -95,6 +95,7 @@ def write_calibration(
     gate: float,
     provenance: dict[str, str],
     out: Path,
+    involved: bool = False,
 ) -> None:
     """Write coefficients fit on `rows`, with how they were fit (after `provenance`)."""
     recorded = {
@@ -106,7 +107,12 @@ def write_calibration(
         "method": "multinomial logistic regression, L2 towards (1, 0, 0, 0)",
     }
     calibration = Calibration(
-        fitted["features"], fitted["confirm"], fitted["location"], gate, tuple(recorded.items())
+        fitted["features"],
+        fitted["confirm"],
+        fitted["location"],
+        gate,
+        tuple(recorded.items()),
+        involved,
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")

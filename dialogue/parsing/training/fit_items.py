@@ -12,7 +12,9 @@ model log-probabilities of every candidate are computed once. Then for each gate
 model is consulted only where grounding found no evidence or its best reading is below the gate,
 the four coefficients of `combine` are fit per question kind on those answers (the regression
 of `fit.py`), and the gate whose parser reads the most dev answers right is kept, with the
-coefficients fit for it. The sweep is recorded in the calibration's provenance.
+coefficients fit for it. Each gate is tried twice: as it is, and with every answer grounding
+flags as involved (double negations, self-corrections, complements) sent to the model as well
+(`Calibration.involved`). The sweep is recorded in the calibration's provenance.
 
     python -m dialogue.parsing.training.fit_items --rows 300 --synth 600 --seed 2000 \
         --out dialogue/adapters/parse_calibration_items.json
@@ -49,20 +51,27 @@ class DevAnswer:
     fit: FitRow | None
     no_evidence: bool
     target: int
+    involved: bool = False
 
-    def consults_model(self, gate: float) -> bool:
+    def consults_model(self, gate: float, involved: bool = False) -> bool:
+        """Whether the parser asks the model: as `ModelParser.needs_model` decides."""
         if self.fit is None:
             return False
+        if involved and self.involved:
+            return True
         return self.no_evidence or max(math.exp(x) for x in self.grounding) < gate
 
 
 def gated_accuracy(
-    answers: list[DevAnswer], gate: float, fitted: dict[str, tuple[float, float, float, float]]
+    answers: list[DevAnswer],
+    gate: float,
+    fitted: dict[str, tuple[float, float, float, float]],
+    involved: bool = False,
 ) -> float:
     """The share of dev answers read right: combined where the gate consults the model."""
     right = 0
     for a in answers:
-        if a.fit is not None and a.consults_model(gate):
+        if a.fit is not None and a.consults_model(gate, involved):
             scores = np.array(a.fit.design) @ np.array(fitted[a.fit.kind])
         else:
             scores = np.array(a.grounding)
@@ -117,23 +126,32 @@ def main(argv: list[str] | None = None) -> int:
             lm = item_log_probs(model, text, asked, context)
             fit = FitRow(asked.kind, design_rows(g.log_probs, lm, cands), cands.index(target))
         answers.append(
-            DevAnswer(tuple(g.log_probs), fit, "no-evidence" in g.flags, cands.index(target))
+            DevAnswer(
+                tuple(g.log_probs),
+                fit,
+                "no-evidence" in g.flags,
+                cands.index(target),
+                "involved" in g.flags,
+            )
         )
     sweep: dict[str, float] = {}
-    best: tuple[float, float, dict[str, list[FitRow]], dict[str, Any]] | None = None
-    for gate in GATES:
-        rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
-        for answer in answers:
-            if answer.fit is not None and answer.consults_model(gate):
-                rows[answer.fit.kind].append(answer.fit)
-        fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
-        accuracy = gated_accuracy(answers, gate, fitted)
-        sweep[f"{gate:g}"] = round(accuracy, 4)
-        print(f"gate {gate:g}: dev accuracy {accuracy:.4f} ({sum(map(len, rows.values()))} fit)")
-        if best is None or accuracy > best[0]:
-            best = (accuracy, gate, rows, fitted)
+    best: tuple[float, float, bool, dict[str, list[FitRow]], dict[str, Any]] | None = None
+    for involved in (False, True):
+        for gate in GATES:
+            rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
+            for answer in answers:
+                if answer.fit is not None and answer.consults_model(gate, involved):
+                    rows[answer.fit.kind].append(answer.fit)
+            fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
+            accuracy = gated_accuracy(answers, gate, fitted, involved)
+            label = f"{gate:g}" + (" +involved" if involved else "")
+            sweep[label] = round(accuracy, 4)
+            n_fit = sum(map(len, rows.values()))
+            print(f"gate {label}: dev accuracy {accuracy:.4f} ({n_fit} fit)")
+            if best is None or accuracy > best[0]:
+                best = (accuracy, gate, involved, rows, fitted)
     assert best is not None
-    _, gate, rows, fitted = best
+    _, gate, involved, rows, fitted = best
     manifest = json.loads((adapter / "manifest.json").read_text(encoding="utf-8"))
     provenance = {
         "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True) and "
@@ -146,9 +164,12 @@ def main(argv: list[str] | None = None) -> int:
         "model": model.name,
         "gate_sweep": json.dumps(sweep),
     }
-    write_calibration(fitted, rows, gate, provenance, args.out)
+    write_calibration(fitted, rows, gate, provenance, args.out, involved)
     counts = {k: len(v) for k, v in rows.items()}
-    print(f"gate {gate:g}, fit on {json.dumps(counts)}: {fitted}; written to {args.out}")
+    print(
+        f"gate {gate:g}, involved answers to the model: {involved}, fit on "
+        f"{json.dumps(counts)}: {fitted}; written to {args.out}"
+    )
     return 0
 
 

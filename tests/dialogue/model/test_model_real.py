@@ -296,26 +296,27 @@ def test_loading_from_the_conversion_cache_works(offline, default):
     )
 
 
-def test_the_model_in_its_own_process_answers_as_in_this_one(default):
+def test_the_model_in_its_own_process_answers_as_in_this_one():
     """The service runs the model in a child process: same weights, same numbers."""
     from dialogue.model.process import ModelProcess
-    from dialogue.model.transformers_backend import parser_adapter_dir
+    from dialogue.model.transformers_backend import parser_adapter_dir, phrasing_adapter_dir
 
     reader = load_model(threads=THREADS, adapter=parser_adapter_dir())
+    words = load_model(threads=THREADS, adapter=phrasing_adapter_dir())
     with ModelProcess(threads=THREADS) as process:
         process.wait_ready(timeout_s=300)
-        # The service's pair: the base words, the adapter's copy reads the parser's checks.
-        assert process.name == f"{default.name}; reading with {reader.name}"
+        # The service's pair: the phrasing adapter's copy words, the parser's copy reads.
+        assert process.name == f"{words.name}; reading with {reader.name}"
         for prefix, prompt, continuations in CASES:
             assert process.score(prefix, prompt, continuations) == pytest.approx(
-                default.score(prefix, prompt, continuations), abs=1e-6
+                words.score(prefix, prompt, continuations), abs=1e-6
             )
         for prefix, segments, choices in CLASSIFY_CASES:
             assert process.classify(prefix, segments, choices) == [
                 pytest.approx(row, abs=1e-6) for row in reader.classify(prefix, segments, choices)
             ]
         kwargs = {"max_new_tokens": 8, "time_budget_s": 30.0, "num_samples": 2, "seed": 5}
-        ours = default.generate(PREFIX, QUESTION, **kwargs)
+        ours = words.generate(PREFIX, QUESTION, **kwargs)
         theirs = process.generate(PREFIX, QUESTION, **kwargs)
         assert [g.text for g in theirs] == [g.text for g in ours]
         assert [g.log_prob for g in theirs] == pytest.approx([g.log_prob for g in ours], abs=1e-6)

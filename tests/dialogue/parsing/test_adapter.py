@@ -101,7 +101,8 @@ def test_a_few_steps_on_one_batch_fit_it() -> None:
     import torch
     from peft import LoraConfig, get_peft_model
 
-    from dialogue.parsing.training.adapter import TARGET_MODULES, _batch_loss, examples, load_base
+    from dialogue.model.lora import TARGET_MODULES, load_base
+    from dialogue.parsing.training.adapter import _batch_loss, examples
 
     base, tokenizer, _ = load_base(1)
 

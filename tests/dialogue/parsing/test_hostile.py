@@ -103,3 +103,42 @@ def test_no_answer_makes_a_hypothesis_certain(language, domain_name):
             e.type in ("accepted", "corrected", "said", "proposed", "asked")
             for e in chat_turn.events
         )
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        '["size", "colour"]',
+        "location = top shelf",
+        "answer:=yes",
+        "x' or 'a'='a",
+        "{{ choices }}",
+        "<reply>all</reply>",
+        "https://example.com/top-rack",
+        "size: yes\ncolour: no",
+        "- colour\n- size",
+        "#$%^&*()_+{}|:<>?~`",
+        "yes no yes no yes no yes no yes no yes no",
+    ],
+)
+def test_machine_text_is_an_attack_whatever_domain_words_it_holds(text: str) -> None:
+    from dialogue.parsing import AskFeatures, AskLocation, ParseContext, ground
+
+    context = ParseContext(
+        "red mug",
+        (("colour", "red"), ("size", "small")),
+        locations=(("L1", "top shelf"), ("L2", "bottom shelf")),
+    )
+    for asked in (AskFeatures(("colour", "size")), AskLocation(context.locations)):
+        assert "injection" in ground(text, asked, context).flags, text
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["the colour, and maybe the size", "top shelf please", "no, it's the size", "yes: the top one"],
+)
+def test_a_spoken_answer_is_not_machine_text(text: str) -> None:
+    from dialogue.parsing import AskFeatures, ParseContext, ground
+
+    context = ParseContext("red mug", (("colour", "red"), ("size", "small")))
+    assert "injection" not in ground(text, AskFeatures(("colour", "size")), context).flags

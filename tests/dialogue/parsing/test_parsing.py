@@ -439,3 +439,33 @@ def test_asked_for_a_hypothesis_about_a_location_group():
     )
     asked = asked_for(q, domain)
     assert isinstance(asked, AskConfirm) and "left side" in asked.text
+
+
+def test_grounding_flags_involved_answers() -> None:
+    from dialogue.parsing import AskConfirm, AskFeatures, ParseContext, ground
+
+    context = ParseContext("red mug", (("colour", "red"), ("size", "small")))
+    features = AskFeatures(("colour", "size"))
+    for text in ("everything except the size", "the colour, no wait, the size"):
+        assert "involved" in ground(text, features, context).flags, text
+    confirm = AskConfirm("Do red items go on the top shelf?")
+    assert "involved" in ground("I wouldn't say it's not right", confirm, context).flags
+    for text in ("the colour", "not the size"):
+        assert "involved" not in ground(text, features, context).flags, text
+
+
+def test_the_involved_routing_round_trips_and_sends_involved_answers_to_the_model() -> None:
+    from dialogue.model import FakeLanguageModel
+    from dialogue.parsing import AskFeatures, ModelParser, ParseContext, ground
+    from dialogue.parsing._calibration import Calibration, load_calibration
+
+    calibration = Calibration(gate=0.5, involved=True)
+    assert load_calibration(calibration.to_json()) == calibration
+    with pytest.raises(ParseError, match="'involved' must be true or false, got 'yes'"):
+        load_calibration({**calibration.to_json(), "involved": "yes"})
+    context = ParseContext("red mug", (("colour", "red"), ("size", "small")))
+    grounding = ground("everything except the size", AskFeatures(("colour", "size")), context)
+    assert max(grounding.probs) >= 0.5  # grounding is sure: only the routing asks the model
+    assert ModelParser(FakeLanguageModel(), calibration).needs_model(grounding)
+    plain = Calibration(gate=0.5)
+    assert not ModelParser(FakeLanguageModel(), plain).needs_model(grounding)

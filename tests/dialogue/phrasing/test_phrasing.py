@@ -756,7 +756,10 @@ def test_prompt_splits_into_a_cached_prefix_and_this_question(dishwasher: Domain
         "<|im_start|>assistant\n"
     )
     assert prefix.startswith("<|im_start|>system\nYou reword a robot's question")
-    assert prefix.endswith("Where should I put the tiny brass screw?<|im_end|>\n")
+    # The prefix is the system turn alone: the adapter was trained on a short prompt without
+    # few-shot examples, so there is no example to copy.
+    assert prefix.endswith("Reply with one short question.<|im_end|>\n")
+    assert prefix.count("<|im_start|>") == 1
 
 
 # ---------------------------------------------------------------- the prompt
@@ -775,8 +778,8 @@ def test_prefix_depends_only_on_the_kind(domain_name: str, dishwasher: Domain) -
 
 
 @pytest.mark.parametrize("kind", ["feature", "hypothesis", "state", "location"])
-def test_few_shot_examples_name_nothing_from_a_shipped_domain(kind: str) -> None:
-    """The examples come from another domain, so the model has no answer to copy."""
+def test_the_cached_prefix_names_nothing_from_a_shipped_domain(kind: str) -> None:
+    """The instructions are the same for every domain: nothing in them to copy."""
     domain = load_domain("dishwasher")
     question = next(q for q in every_question("dishwasher") if q.kind == kind)
     prefix, _ = phrase_prompt(question, domain)
@@ -882,6 +885,7 @@ class ScoredStub:
         temperature: float = 0.7,
         seed: int = 0,
         stop: Sequence[str] = ("\n",),
+        hints: Sequence[str] = (),
     ) -> list[Generation]:
         if self._error is not None:
             raise self._error

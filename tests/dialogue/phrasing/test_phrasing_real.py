@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from dialogue.model.transformers_backend import TransformersModel, load_model
+from dialogue.model.transformers_backend import (
+    TransformersModel,
+    load_model,
+    phrasing_adapter_dir,
+)
 from dialogue.phrasing import phrase_question, template_text, validate
 from inference.domain import load_domain
 from inference.questions import candidate_questions
@@ -14,7 +18,8 @@ pytestmark = pytest.mark.model
 
 @pytest.fixture(scope="module")
 def model() -> TransformersModel:
-    return load_model()
+    """The wording model the service runs: the base weights with the phrasing adapter."""
+    return load_model(adapter=phrasing_adapter_dir())
 
 
 # One question of each kind, spread over the three domains.
@@ -44,3 +49,15 @@ def test_phrased_question_validates(
         assert result.text == result.template
         assert result.reason
     assert len(result.candidates) == 4
+
+
+def test_the_phrasing_adapter_words_most_questions_itself(model: TransformersModel) -> None:
+    """Fine-tuned on made-up domains, it words questions of the shipped ones validly: the model's
+    wording, not the template, is what most of these show."""
+    shown = []
+    for domain_name, obj, kind in CASES:
+        domain = load_domain(domain_name)
+        question = next(q for q in candidate_questions(domain, obj) if q.kind == kind)
+        result = phrase_question(question, domain, model, time_budget_s=5.0)
+        shown.append(result.path)
+    assert shown.count("model") >= 5, shown

@@ -58,6 +58,34 @@ def test_an_object_not_placed_is_asked_about_never_applied():
     )
 
 
+def test_the_reply_to_which_one_needs_no_place_and_survives_a_replay():
+    session = placed(new_session(order=(CUP, "red glass cup", PLATE)), {CUP: "Q1"})
+    session = placed(session, {"red glass cup": "Q2"})
+    turn = chat(session, "no, the cup goes on the bottom rack, right")
+    assert turn.events[0].payload["which_location"] == "Q4"
+    replayed = session.copy()  # the state a replay of the log rebuilds
+    for event in turn.events:
+        replayed.apply(event)
+    assert replayed.which_location == "Q4"
+    turn = chat(turn.session, "the red one")
+    corrected = [e.payload for e in turn.events if e.type == "corrected"]
+    assert [(c["object"], c["robot"], c["human"]) for c in corrected] == [
+        ("red glass cup", "Q2", "Q4")
+    ]
+    assert turn.session.placements["red glass cup"] == "Q4"
+    assert turn.session.placements[CUP] == "Q1"
+    assert turn.session.which_location is None
+
+
+def test_a_reply_to_which_one_naming_another_place_is_read_afresh():
+    session = placed(new_session(order=(CUP, "red glass cup", PLATE)), {CUP: "Q1"})
+    session = placed(session, {"red glass cup": "Q2"})
+    turn = chat(session, "no, the cup goes on the bottom rack, right")
+    turn = chat(turn.session, "the yellow cup goes on the bottom rack, left")
+    corrected = [e.payload for e in turn.events if e.type == "corrected"]
+    assert [(c["object"], c["human"]) for c in corrected] == [(CUP, "Q3")]
+
+
 def test_not_knowing_ends_the_question_without_evidence_and_moves_on():
     for text in ("I don't know", "not sure", "dunno really"):
         session = with_question(inf.FeatureQuestion(CUP, FEATURES))

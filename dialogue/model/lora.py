@@ -1,0 +1,220 @@
+"""The LoRA fine-tuning loop both adapters share: the parser's (`clarify train-adapter`) and the
+phrasing one (`clarify train-phrasing`).
+
+A task brings its examples and a batch loss; this module loads the base weights as the server
+loads them (the float32 conversion of the same GGUF file), wraps them with peft LoRA on every
+projection, and runs AdamW under bfloat16 autocast with a linear warmup and a cosine decay. Runs
+are seeded and checkpointed every `checkpoint_every` steps in the work dir; a run killed midway
+resumes from its last checkpoint when started again with the same arguments. The adapter is
+written as `adapter.safetensors` (the A/B matrices in bfloat16); the task writes the manifest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+from dialogue.model.weights import sha256_file
+
+TARGET_MODULES = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+ADAPTER_FILE = "adapter.safetensors"
+MANIFEST_FILE = "manifest.json"
+
+Example = TypeVar("Example")
+BatchLoss = Callable[[Any, list[Any], int], Any]
+
+
+@dataclass(frozen=True, slots=True)
+class TrainedAdapter:
+    """What a run produced: steps done, the loss curve, the adapter file's sha256 and size."""
+
+    steps: int
+    curve: tuple[tuple[int, float], ...]
+    adapter_sha256: str
+    adapter_bytes: int
+
+
+def add_training_arguments(
+    ap: argparse.ArgumentParser, *, steps: int, batch: int, lr: float, work_dir: str, out: str
+) -> None:
+    """The loop's options, with the task's defaults."""
+    ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument(
+        "--stop-after",
+        type=int,
+        default=None,
+        help="end the run at this step (the schedule stays planned over --steps)",
+    )
+    ap.add_argument("--batch", type=int, default=batch)
+    ap.add_argument("--rank", type=int, default=16)
+    ap.add_argument("--alpha", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=lr)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--log-every", type=int, default=10)
+    ap.add_argument("--checkpoint-every", type=int, default=25)
+    ap.add_argument("--keep-checkpoint", action="store_true")
+    ap.add_argument("--work-dir", default=work_dir)
+    ap.add_argument("--out", default=out)
+
+
+def hyperparameters(args: argparse.Namespace) -> dict[str, Any]:
+    """The manifest's record of the loop's settings."""
+    return {
+        "rank": args.rank,
+        "alpha": args.alpha,
+        "scale": args.alpha / args.rank,
+        "lr": args.lr,
+        "batch": args.batch,
+        "target_modules": list(TARGET_MODULES),
+        "schedule": f"linear warmup 5%, cosine to 10% over {args.steps} steps",
+        "dtype": "float32 weights, bfloat16 autocast",
+    }
+
+
+def load_base(threads: int) -> tuple[Any, Any, str]:
+    """The float32 base model and tokenizer, from the server's conversion cache, and the GGUF's
+    sha256."""
+    import torch
+    from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
+
+    from dialogue.model.weights import ensure_converted, find_weights
+
+    torch.set_num_threads(threads)
+    directory = ensure_converted(None)
+    tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
+    model = AutoModelForCausalLM.from_pretrained(
+        directory, local_files_only=True, dtype=torch.float32
+    )
+    return model, tokenizer, sha256_file(find_weights())
+
+
+def train_lora(
+    base: Any,
+    tokenizer: Any,
+    data: Sequence[Example],
+    batch_loss: BatchLoss,
+    args: argparse.Namespace,
+) -> TrainedAdapter:
+    """Train a LoRA adapter on `data` with `batch_loss(model, batch, pad_id)` and write it to
+    `args.out`, with denormals flushed to zero while it lasts.
+
+    LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
+    denormal arithmetic on CPU is many times slower. Flushing is processor state for the whole
+    process (numpy and every other library see it), so it is switched off again afterwards.
+    """
+    import torch
+
+    torch.set_flush_denormal(True)
+    try:
+        return _train(base, tokenizer, data, batch_loss, args)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train(
+    base: Any,
+    tokenizer: Any,
+    data: Sequence[Example],
+    batch_loss: BatchLoss,
+    args: argparse.Namespace,
+) -> TrainedAdapter:
+    import torch
+    from peft import (
+        LoraConfig,
+        get_peft_model,
+        get_peft_model_state_dict,
+        set_peft_model_state_dict,
+    )
+    from safetensors.torch import save_file
+
+    if not data:
+        raise ValueError("no training examples")
+    order = np.random.default_rng(args.seed + 1).permutation(len(data))
+    config = LoraConfig(
+        r=args.rank,
+        lora_alpha=args.alpha,
+        lora_dropout=0.0,
+        target_modules=list(TARGET_MODULES),
+        bias="none",
+    )
+    model = get_peft_model(base, config)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
+    total_steps = int(args.steps)
+    warmup = max(1, total_steps // 20)
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / (total_steps - warmup)))
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, lr_at)
+    work = Path(args.work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    ckpt = work / "checkpoint.pt"
+    step, curve = 0, []
+    if ckpt.is_file():
+        state = torch.load(ckpt, weights_only=False)
+        set_peft_model_state_dict(model, state["lora"])
+        optimiser.load_state_dict(state["optimiser"])
+        scheduler.load_state_dict(state["scheduler"])
+        step, curve = int(state["step"]), list(state["curve"])
+        print(f"resumed at step {step}", flush=True)
+    model.train()
+    pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
+    running: list[float] = []
+    tick = time.perf_counter()
+    # The schedule is planned over --steps; --stop-after ends the run earlier, at a step that a
+    # checkpoint may already hold (so a run can be cut short without training again).
+    stop = args.steps if args.stop_after is None else min(args.stop_after, args.steps)
+    while step < stop:
+        at = (step * args.batch) % len(data)
+        idx = [int(order[(at + i) % len(data)]) for i in range(args.batch)]
+        loss = batch_loss(model, [data[i] for i in idx], pad_id)
+        optimiser.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        optimiser.step()
+        scheduler.step()
+        step += 1
+        running.append(float(loss.detach()))
+        if step % args.log_every == 0 or step == stop:
+            mean = sum(running) / len(running)
+            curve.append([step, round(mean, 4)])
+            rate = len(running) / (time.perf_counter() - tick)
+            print(f"step {step}/{args.steps} loss {mean:.4f} ({rate:.2f} steps/s)", flush=True)
+            running, tick = [], time.perf_counter()
+        if step % args.checkpoint_every == 0 and step < args.steps:
+            torch.save(
+                {
+                    "lora": get_peft_model_state_dict(model),
+                    "optimiser": optimiser.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "step": step,
+                    "curve": curve,
+                },
+                ckpt,
+            )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    lora = {
+        k: v.detach().to(torch.bfloat16).contiguous()
+        for k, v in get_peft_model_state_dict(model).items()
+    }
+    save_file(lora, str(out / ADAPTER_FILE))
+    if ckpt.is_file() and not args.keep_checkpoint:
+        ckpt.unlink()
+    return TrainedAdapter(
+        step,
+        tuple((int(s), float(v)) for s, v in curve),
+        sha256_file(out / ADAPTER_FILE),
+        (out / ADAPTER_FILE).stat().st_size,
+    )

@@ -1,0 +1,191 @@
+"""Fine-tune SmolLM2-135M-Instruct with LoRA to word questions: the phrasing adapter.
+
+    clarify train-phrasing --rows 3200 --steps 200 --batch 16 --lr 4e-4 --seed 0 --threads 2 \
+        --work-dir runs/phrasing --out dialogue/adapters/phrasing-lora
+
+Each example is one corpus row (`corpus.py`): the short prompt the service sends for a
+question, tokenised as `TransformersModel.generate` tokenises it (prefix, then prompt), followed
+by one natural wording. The loss is the cross-entropy of the wording's tokens only, the text
+the model will sample. The loop, the checkpoints and the adapter file are shared with the
+parser's adapter (`dialogue.model.lora`).
+
+The output folder holds `adapter.safetensors` and `manifest.json`: base weights and corpus
+sha256, seed, steps, hyperparameters, the loss curve, the dev score (the share of questions
+over made-up domains, drawn with another seed, that the adapter words validly) and the command
+to reproduce it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dialogue.model.lora import (
+    ADAPTER_FILE,
+    MANIFEST_FILE,
+    add_training_arguments,
+    hyperparameters,
+    load_base,
+    train_lora,
+)
+from dialogue.phrasing.training.corpus import corpus_hash, generate_phrasing_corpus
+
+
+@dataclass(frozen=True, slots=True)
+class Example:
+    """A prompt's and a wording's ids, and where the wording starts."""
+
+    ids: tuple[int, ...]
+    start: int
+
+
+def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
+    out = []
+    for row in rows:
+        prompt = encode(row["prefix"]) + encode(row["prompt"])
+        out.append(Example(tuple(prompt + encode(row["target"])), len(prompt)))
+    return out
+
+
+def batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
+    """Mean cross-entropy of the wordings' tokens, each predicted from the position before it;
+    the vocabulary projection is taken only at those positions."""
+    import torch
+
+    width = max(len(ex.ids) for ex in batch)
+    input_ids = torch.full((len(batch), width), pad_id, dtype=torch.long)
+    mask = torch.zeros((len(batch), width), dtype=torch.long)
+    rows, positions, targets = [], [], []
+    for b, ex in enumerate(batch):
+        input_ids[b, : len(ex.ids)] = torch.tensor(ex.ids)
+        mask[b, : len(ex.ids)] = 1
+        for t in range(ex.start, len(ex.ids)):
+            rows.append(b)
+            positions.append(t - 1)
+            targets.append(ex.ids[t])
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        hidden = model.base_model.model.model(
+            input_ids=input_ids, attention_mask=mask, use_cache=False
+        )
+        picked = hidden.last_hidden_state[torch.tensor(rows), torch.tensor(positions)]
+        logits = model.base_model.model.lm_head(picked).float()
+    return torch.nn.functional.cross_entropy(logits, torch.tensor(targets))
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """One training run on `args.rows` corpus rows; writes the adapter and its manifest."""
+    import torch
+
+    started = time.perf_counter()
+    torch.manual_seed(args.seed)
+    rows = generate_phrasing_corpus(args.rows, np.random.default_rng(args.seed))
+    base, tokenizer, base_sha = load_base(args.threads)
+
+    def encode(text: str) -> list[int]:
+        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    data = examples(rows, encode)
+    trained = train_lora(base, tokenizer, data, batch_loss, args)
+    out = Path(args.out)
+    manifest: dict[str, Any] = {
+        "task": "phrasing",
+        "base_weights_sha256": base_sha,
+        "corpus_sha256": corpus_hash(rows),
+        "corpus_rows": len(rows),
+        "corpus_kinds": dict(Counter(r["kind"] for r in rows)),
+        "target_tokens": sum(len(ex.ids) - ex.start for ex in data),
+        "seed": args.seed,
+        "steps": trained.steps,
+        "schedule_steps": args.steps,
+        "hyperparameters": hyperparameters(args),
+        "loss_curve": [list(point) for point in trained.curve],
+        "train_seconds": round(time.perf_counter() - started, 1),
+        "threads": args.threads,
+        "command": "clarify train-phrasing " + " ".join(args.argv),
+        "adapter_file": ADAPTER_FILE,
+        "adapter_sha256": trained.adapter_sha256,
+        "adapter_bytes": trained.adapter_bytes,
+    }
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    if args.dev_questions > 0:
+        manifest = record_dev_score(out, args.dev_questions, args.seed, args.threads)
+    return manifest
+
+
+def dev_score(model: Any, n: int, seed: int) -> dict[str, Any]:
+    """The share of `n` questions over made-up domains (drawn with `seed`) that `model` words
+    validly, by kind: what `phrase_question` would show."""
+    from dialogue.phrasing import phrase_question
+    from dialogue.phrasing.training.corpus import sample_questions
+
+    shown: Counter[str] = Counter()
+    total: Counter[str] = Counter()
+    for index, (question, domain) in enumerate(sample_questions(n, np.random.default_rng(seed))):
+        phrased = phrase_question(question, domain, model, rng_seed=index, time_budget_s=5.0)
+        for key in ("all", f"kind:{question.kind}"):
+            total[key] += 1
+            shown[key] += int(phrased.path == "model")
+    return {k: round(shown[k] / total[k], 4) for k in sorted(total)} | {"n": total["all"]}
+
+
+def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, Any]:
+    """Score the adapter in `out` on `n` dev questions and record it in its manifest."""
+    from dialogue.model.transformers_backend import load_model
+
+    model = load_model(threads=threads, dtype="bfloat16", adapter=out)
+    manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
+    manifest["dev_score"] = dev_score(model, n, seed + 1000)
+    manifest["dev_questions"] = {
+        "n": n,
+        "seed": seed + 1000,
+        "reader": "phrase_question, 4 candidates, bfloat16, a 5 s budget",
+    }
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    return manifest
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="clarify train-phrasing", description=__doc__)
+    ap.add_argument("--rows", type=int, default=3200, help="corpus questions to draw")
+    add_training_arguments(
+        ap,
+        steps=200,
+        batch=16,
+        lr=4e-4,
+        work_dir="runs/phrasing",
+        out="dialogue/adapters/phrasing-lora",
+    )
+    ap.add_argument("--dev-questions", type=int, default=80, help="questions to score it on")
+    ap.add_argument("--no-dev", dest="dev_questions", action="store_const", const=0)
+    ap.add_argument(
+        "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
+    )
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    raw = list(sys.argv[1:] if argv is None else argv)
+    args = build_arg_parser().parse_args(raw)
+    args.argv = raw
+    if args.score_only:
+        score = record_dev_score(Path(args.out), args.dev_questions, args.seed, args.threads)
+        print(f"dev score: {score['dev_score']}")
+        return 0
+    manifest = train(args)
+    print(
+        f"adapter written to {args.out} ({manifest['adapter_bytes'] / 1e6:.1f} MB) in "
+        f"{manifest['train_seconds']:.0f} s; final loss {manifest['loss_curve'][-1][1]}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
