@@ -899,7 +899,7 @@ def test_best_valid_candidate_by_log_prob_per_token(dishwasher: Domain) -> None:
         Generation("Where should I put the yellow glass cup, please", -3.0, 10, "stop"),  # -0.3
         Generation("Where should it go", -0.5, 5, "stop"),  # best score, but invalid
     ]
-    result = phrase_question(LOCATION_Q, dishwasher, ScoredStub(generations))
+    result = phrase_question(LOCATION_Q, dishwasher, ScoredStub(generations), num_candidates=4)
     assert result.path == "model"
     assert result.text == "Where should I put the yellow glass cup, please?"
     assert [c.valid for c in result.candidates] == [True, True, True, False]
@@ -939,7 +939,9 @@ def test_seed_and_budget_reach_the_model(dishwasher: Domain) -> None:
     phrase_question(LOCATION_Q, dishwasher, fake, rng_seed=7, time_budget_s=0.5)
     (call,) = fake.calls
     assert isinstance(call, GenerateCall)
-    assert (call.seed, call.time_budget_s, call.num_samples) == (7, 0.5, 4)
+    # One greedy candidate by default, with the kind's usual wordings as decoding hints.
+    assert (call.seed, call.time_budget_s, call.num_samples, call.temperature) == (7, 0.5, 1, 0.0)
+    assert "Where should I put the yellow glass cup?" in call.hints
 
 
 @pytest.mark.parametrize("domain_name", DOMAINS)

@@ -48,7 +48,7 @@ def test_phrased_question_validates(
     else:
         assert result.text == result.template
         assert result.reason
-    assert len(result.candidates) == 4
+    assert len(result.candidates) == 1  # one greedy candidate, as the service asks
 
 
 def test_the_phrasing_adapter_words_most_questions_itself(model: TransformersModel) -> None:
