@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -63,6 +64,29 @@ def add_training_arguments(
     ap.add_argument("--keep-checkpoint", action="store_true")
     ap.add_argument("--work-dir", default=work_dir)
     ap.add_argument("--out", default=out)
+
+
+def run_training_cli(
+    argv: list[str] | None,
+    parser: argparse.ArgumentParser,
+    train: Callable[[argparse.Namespace], dict[str, Any]],
+    score: Callable[[argparse.Namespace], dict[str, Any]],
+) -> int:
+    """A training command: `train(args)` writes an adapter and returns its manifest, or, with
+    --score-only, `score(args)` scores the adapter in --out again. `args.argv` keeps the raw
+    arguments for the manifest's command line."""
+    raw = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(raw)
+    args.argv = raw
+    if args.score_only:
+        print(f"dev score: {score(args)['dev_score']}")
+        return 0
+    manifest = train(args)
+    print(
+        f"adapter written to {args.out} ({manifest['adapter_bytes'] / 1e6:.1f} MB) in "
+        f"{manifest['train_seconds']:.0f} s; final loss {manifest['loss_curve'][-1][1]}"
+    )
+    return 0
 
 
 def hyperparameters(args: argparse.Namespace) -> dict[str, Any]:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from dialogue.model.lora import (
     add_training_arguments,
     hyperparameters,
     load_base,
+    run_training_cli,
     train_lora,
 )
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
@@ -226,19 +226,12 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    raw = list(sys.argv[1:] if argv is None else argv)
-    args = build_arg_parser().parse_args(raw)
-    args.argv = raw
-    if args.score_only:
-        score = record_dev_score(Path(args.out), args.dev_rows, args.seed, args.threads)
-        print(f"dev score: {score['dev_score']}")
-        return 0
-    manifest = train(args)
-    print(
-        f"adapter written to {args.out} ({manifest['adapter_bytes'] / 1e6:.1f} MB) in "
-        f"{manifest['train_seconds']:.0f} s; final loss {manifest['loss_curve'][-1][1]}"
+    return run_training_cli(
+        argv,
+        build_arg_parser(),
+        train,
+        lambda args: record_dev_score(Path(args.out), args.dev_rows, args.seed, args.threads),
     )
-    return 0
 
 
 if __name__ == "__main__":
