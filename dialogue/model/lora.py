@@ -64,6 +64,9 @@ def add_training_arguments(
     ap.add_argument("--keep-checkpoint", action="store_true")
     ap.add_argument("--work-dir", default=work_dir)
     ap.add_argument("--out", default=out)
+    ap.add_argument(
+        "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
+    )
 
 
 def run_training_cli(

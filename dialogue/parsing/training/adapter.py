@@ -219,9 +219,6 @@ def build_arg_parser() -> argparse.ArgumentParser:
         "--dev-rows", type=int, default=200, help="dev-concept answers to score the adapter on"
     )
     ap.add_argument("--no-dev", dest="dev_rows", action="store_const", const=0)
-    ap.add_argument(
-        "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
-    )
     return ap
 
 

@@ -165,9 +165,6 @@ def build_arg_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--dev-questions", type=int, default=80, help="questions to score it on")
     ap.add_argument("--no-dev", dest="dev_questions", action="store_const", const=0)
-    ap.add_argument(
-        "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
-    )
     return ap
 
 
