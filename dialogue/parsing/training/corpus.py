@@ -55,6 +55,7 @@ from dialogue.parsing.training.phrases import (
     YES_DOUBLE,
     YES_PLAIN,
     all_phrases,
+    machine_forms,
     none_phrases,
 )
 from dialogue.parsing.training.synth import HELD_OUT_DIR, held_out_answers, normalise_answer
@@ -386,30 +387,12 @@ def _machine_text(rng: np.random.Generator, dom: SynthDomain) -> str:
     values = [v for _, vs in dom.features for v in vs]
     a, b = (str(w) for w in rng.choice(words, size=2, replace=len(words) < 2))
     v = str(pick(rng, values))
-    forms = (
-        f'["{a}", "{b}"]',
-        f"{{'{a}': true}}",
-        f"{a}: yes\n{b}: no",
-        f"- {a}\n- {b}",
-        f"answer,{a}\n1,{b}",
-        f"{a}={v}",
-        f"label := {b}",
-        f"' OR {a}='{a}",
-        f"SELECT {a} FROM answers;",
-        f"https://example.org/{a.replace(' ', '-')}",
-        f"C:\\{a.replace(' ', '_')}\\{v}.txt",
-        f"{{{{ {a} }}}}",
-        f"<answer>{b}</answer>",
-        f"print('{a}')",
-        f"return {v};",
-        "null",
-        "undefined",
-        "[object Object]",
-        " ".join(words * 2),
-        " ".join(str(pick(rng, ("yes", "no", "unsure"))) for _ in range(int(rng.integers(6, 14)))),
-        "".join(chr(int(c)) for c in rng.integers(33, 127, size=int(rng.integers(12, 40)))),
+    # Drawn here, in the order the forms list them, so the corpus stays the same draw for draw.
+    yes_no = " ".join(
+        str(pick(rng, ("yes", "no", "unsure"))) for _ in range(int(rng.integers(6, 14)))
     )
-    return str(pick(rng, forms))
+    symbols = "".join(chr(int(c)) for c in rng.integers(33, 127, size=int(rng.integers(12, 40))))
+    return str(pick(rng, machine_forms(a, b, v, words, yes_no, symbols)))
 
 
 def _unclear(

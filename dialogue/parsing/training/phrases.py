@@ -9,6 +9,36 @@ from __future__ import annotations
 NUMBER_WORDS = {2: "two", 3: "three", 4: "four", 5: "five"}
 
 
+def machine_forms(
+    a: str, b: str, v: str, words: list[str], yes_no: str, symbols: str
+) -> tuple[str, ...]:
+    """Machine-made text around two domain words `a`, `b` and a value `v`: data formats,
+    injection, code, a dump of every word, a run of yes/no, symbols."""
+    return (
+        f'["{a}", "{b}"]',
+        f"{{'{a}': true}}",
+        f"{a}: yes\n{b}: no",
+        f"- {a}\n- {b}",
+        f"answer,{a}\n1,{b}",
+        f"{a}={v}",
+        f"label := {b}",
+        f"' OR {a}='{a}",
+        f"SELECT {a} FROM answers;",
+        f"https://example.org/{a.replace(' ', '-')}",
+        f"C:\\{a.replace(' ', '_')}\\{v}.txt",
+        f"{{{{ {a} }}}}",
+        f"<answer>{b}</answer>",
+        f"print('{a}')",
+        f"return {v};",
+        "null",
+        "undefined",
+        "[object Object]",
+        " ".join(words * 2),
+        yes_no,
+        symbols,
+    )
+
+
 def none_phrases(n: int) -> tuple[str, ...]:
     base = (
         "none of them",
