@@ -12,6 +12,7 @@ written as `adapter.safetensors` (the A/B matrices in bfloat16); the task writes
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -67,6 +68,47 @@ def add_training_arguments(
     ap.add_argument(
         "--score-only", action="store_true", help="only (re)score the adapter in --out on dev"
     )
+
+
+def encoder(tokenizer: Any) -> Callable[[str], list[int]]:
+    """Text to token ids, without special tokens: how both tasks tokenise their examples."""
+
+    def encode(text: str) -> list[int]:
+        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    return encode
+
+
+def write_manifest(
+    args: argparse.Namespace,
+    trained: TrainedAdapter,
+    *,
+    program: str,
+    base_sha: str,
+    started: float,
+    data: dict[str, Any],
+) -> dict[str, Any]:
+    """Write `manifest.json` beside the adapter in `args.out`: the task's record of its data
+    (`data`: corpus sha256, rows, counts), then the base weights, the run and the adapter file;
+    `program` is the command's name (`train-adapter`)."""
+    manifest: dict[str, Any] = {
+        "base_weights_sha256": base_sha,
+        **data,
+        "seed": args.seed,
+        "steps": trained.steps,
+        "schedule_steps": args.steps,
+        "hyperparameters": hyperparameters(args),
+        "loss_curve": [list(point) for point in trained.curve],
+        "train_seconds": round(time.perf_counter() - started, 1),
+        "threads": args.threads,
+        "command": f"clarify {program} " + " ".join(args.argv),
+        "adapter_file": ADAPTER_FILE,
+        "adapter_sha256": trained.adapter_sha256,
+        "adapter_bytes": trained.adapter_bytes,
+    }
+    path = Path(args.out) / MANIFEST_FILE
+    path.write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    return manifest
 
 
 def run_training_cli(

@@ -29,13 +29,13 @@ from typing import Any
 import numpy as np
 
 from dialogue.model.lora import (
-    ADAPTER_FILE,
     MANIFEST_FILE,
     add_training_arguments,
-    hyperparameters,
+    encoder,
     load_base,
     run_training_cli,
     train_lora,
+    write_manifest,
 )
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
 from dialogue.parsing._items import check_segments, check_targets, checks, item_prefix
@@ -133,34 +133,23 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     rows = generate_corpus(args.rows, np.random.default_rng(args.seed))
     base, tokenizer, base_sha = load_base(args.threads)
-
-    def encode(text: str) -> list[int]:
-        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
-
-    data = examples(rows, encode)
+    data = examples(rows, encoder(tokenizer))
     trained = train_lora(base, tokenizer, data, _batch_loss, args)
-    out = Path(args.out)
-    manifest: dict[str, Any] = {
-        "base_weights_sha256": base_sha,
-        "corpus_sha256": corpus_hash(rows),
-        "corpus_rows": len(rows),
-        "examples": len(data),
-        "checks": sum(len(ex.marks) for ex in data),
-        "seed": args.seed,
-        "steps": trained.steps,
-        "schedule_steps": args.steps,
-        "hyperparameters": hyperparameters(args),
-        "loss_curve": [list(point) for point in trained.curve],
-        "train_seconds": round(time.perf_counter() - started, 1),
-        "threads": args.threads,
-        "command": "clarify train-adapter " + " ".join(args.argv),
-        "adapter_file": ADAPTER_FILE,
-        "adapter_sha256": trained.adapter_sha256,
-        "adapter_bytes": trained.adapter_bytes,
-    }
-    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    manifest = write_manifest(
+        args,
+        trained,
+        program="train-adapter",
+        base_sha=base_sha,
+        started=started,
+        data={
+            "corpus_sha256": corpus_hash(rows),
+            "corpus_rows": len(rows),
+            "examples": len(data),
+            "checks": sum(len(ex.marks) for ex in data),
+        },
+    )
     if args.dev_rows > 0:
-        manifest = record_dev_score(out, args.dev_rows, args.seed, args.threads)
+        manifest = record_dev_score(Path(args.out), args.dev_rows, args.seed, args.threads)
     return manifest
 
 

@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from dialogue.model.lora import (
-    ADAPTER_FILE,
     MANIFEST_FILE,
     add_training_arguments,
-    hyperparameters,
+    encoder,
     load_base,
     run_training_cli,
     train_lora,
+    write_manifest,
 )
 from dialogue.phrasing.training.corpus import corpus_hash, generate_phrasing_corpus
 
@@ -88,35 +88,24 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     rows = generate_phrasing_corpus(args.rows, np.random.default_rng(args.seed))
     base, tokenizer, base_sha = load_base(args.threads)
-
-    def encode(text: str) -> list[int]:
-        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
-
-    data = examples(rows, encode)
+    data = examples(rows, encoder(tokenizer))
     trained = train_lora(base, tokenizer, data, batch_loss, args)
-    out = Path(args.out)
-    manifest: dict[str, Any] = {
-        "task": "phrasing",
-        "base_weights_sha256": base_sha,
-        "corpus_sha256": corpus_hash(rows),
-        "corpus_rows": len(rows),
-        "corpus_kinds": dict(Counter(r["kind"] for r in rows)),
-        "target_tokens": sum(len(ex.ids) - ex.start for ex in data),
-        "seed": args.seed,
-        "steps": trained.steps,
-        "schedule_steps": args.steps,
-        "hyperparameters": hyperparameters(args),
-        "loss_curve": [list(point) for point in trained.curve],
-        "train_seconds": round(time.perf_counter() - started, 1),
-        "threads": args.threads,
-        "command": "clarify train-phrasing " + " ".join(args.argv),
-        "adapter_file": ADAPTER_FILE,
-        "adapter_sha256": trained.adapter_sha256,
-        "adapter_bytes": trained.adapter_bytes,
-    }
-    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    manifest = write_manifest(
+        args,
+        trained,
+        program="train-phrasing",
+        base_sha=base_sha,
+        started=started,
+        data={
+            "task": "phrasing",
+            "corpus_sha256": corpus_hash(rows),
+            "corpus_rows": len(rows),
+            "corpus_kinds": dict(Counter(r["kind"] for r in rows)),
+            "target_tokens": sum(len(ex.ids) - ex.start for ex in data),
+        },
+    )
     if args.dev_questions > 0:
-        manifest = record_dev_score(out, args.dev_questions, args.seed, args.threads)
+        manifest = record_dev_score(Path(args.out), args.dev_questions, args.seed, args.threads)
     return manifest
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dialogue.parsing.training.adapter import ADAPTER_FILE, MANIFEST_FILE, main
+from dialogue.model.lora import ADAPTER_FILE, MANIFEST_FILE
+from dialogue.parsing.training.adapter import main
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
 from tests.paths import ROOT
 
@@ -76,13 +77,12 @@ def test_training_marks_sit_on_each_check_lines_last_token() -> None:
     """The loss is read where `classify` reads: the last token of each trained check's line."""
     from transformers import PreTrainedTokenizerFast
 
+    from dialogue.model.lora import encoder
     from dialogue.model.weights import ensure_converted
     from dialogue.parsing.training.adapter import examples
 
     tokenizer = PreTrainedTokenizerFast.from_pretrained(ensure_converted(None))
-
-    def encode(text: str) -> list[int]:
-        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+    encode = encoder(tokenizer)
 
     rows = generate_corpus(40, np.random.default_rng(3))
     for row, ex in zip(rows, examples(rows, encode), strict=True):
@@ -101,13 +101,11 @@ def test_a_few_steps_on_one_batch_fit_it() -> None:
     import torch
     from peft import LoraConfig, get_peft_model
 
-    from dialogue.model.lora import TARGET_MODULES, load_base
+    from dialogue.model.lora import TARGET_MODULES, encoder, load_base
     from dialogue.parsing.training.adapter import _batch_loss, examples
 
     base, tokenizer, _ = load_base(1)
-
-    def encode(text: str) -> list[int]:
-        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+    encode = encoder(tokenizer)
 
     batch = examples(generate_corpus(4, np.random.default_rng(11)), encode)
     config = LoraConfig(r=4, lora_alpha=8, target_modules=list(TARGET_MODULES))

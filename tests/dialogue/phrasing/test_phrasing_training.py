@@ -133,13 +133,11 @@ def test_a_few_steps_on_one_batch_fit_its_wordings() -> None:
     import torch
     from peft import LoraConfig, get_peft_model
 
-    from dialogue.model.lora import TARGET_MODULES, load_base
+    from dialogue.model.lora import TARGET_MODULES, encoder, load_base
     from dialogue.phrasing.training.adapter import batch_loss, examples
 
     base, tokenizer, _ = load_base(1)
-
-    def encode(text: str) -> list[int]:
-        return list(tokenizer(text, add_special_tokens=False)["input_ids"])
+    encode = encoder(tokenizer)
 
     rows = generate_phrasing_corpus(4, np.random.default_rng(12))
     batch = examples(rows, encode)
