@@ -52,6 +52,18 @@ def grounding_decides(grounding: Grounding) -> bool:
     return "gibberish" in flags and "no-evidence" in flags
 
 
+def asks_model(grounding: Grounding, gate: float, involved: bool = False) -> bool:
+    """Whether the model reads an answer: not when grounding decides it alone; always for an
+    involved answer when `involved` routing is on; else when grounding found no evidence or its
+    best reading is below `gate`. The calibration fit (`training/fit_items.py`) sweeps the same
+    rule."""
+    if grounding_decides(grounding):
+        return False
+    if involved and "involved" in grounding.flags:
+        return True
+    return "no-evidence" in grounding.flags or max(grounding.probs) < gate
+
+
 class ModelParser(CombinedParser):
     """Grounding with the fine-tuned model's checks on every answer (or the model alone)."""
 
@@ -74,8 +86,4 @@ class ModelParser(CombinedParser):
         """The model reads what grounding does not decide alone, unless grounding found the
         domain's own words and is sure of its reading (its best candidate at the calibration's
         gate or above: the gate is chosen on dev answers, `training/fit_items.py`)."""
-        if grounding_decides(grounding):
-            return False
-        if self.calibration.involved and "involved" in grounding.flags:
-            return True
-        return "no-evidence" in grounding.flags or max(grounding.probs) < self.calibration.gate
+        return asks_model(grounding, self.calibration.gate, self.calibration.involved)

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from dialogue.parsing._grounding import Grounding
+from dialogue.parsing._model_parser import asks_model
 from dialogue.parsing.training.fit import (
     FitRow,
     design_rows,
@@ -44,22 +45,16 @@ GATES = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
 
 @dataclass(frozen=True, slots=True)
 class DevAnswer:
-    """One dev answer, read once: grounding's log-probabilities, and the combination's design
-    rows and target (`fit`) unless grounding decides it alone."""
+    """One dev answer, read once: grounding's reading, and the combination's design rows and
+    target (`fit`) unless grounding decides it alone."""
 
-    grounding: tuple[float, ...]
+    grounding: Grounding
     fit: FitRow | None
-    no_evidence: bool
     target: int
-    involved: bool = False
 
     def consults_model(self, gate: float, involved: bool = False) -> bool:
-        """Whether the parser asks the model: as `ModelParser.needs_model` decides."""
-        if self.fit is None:
-            return False
-        if involved and self.involved:
-            return True
-        return self.no_evidence or max(math.exp(x) for x in self.grounding) < gate
+        """Whether the parser asks the model: `asks_model`, as `ModelParser.needs_model`."""
+        return self.fit is not None and asks_model(self.grounding, gate, involved)
 
 
 def gated_accuracy(
@@ -74,7 +69,7 @@ def gated_accuracy(
         if a.fit is not None and a.consults_model(gate, involved):
             scores = np.array(a.fit.design) @ np.array(fitted[a.fit.kind])
         else:
-            scores = np.array(a.grounding)
+            scores = np.array(a.grounding.log_probs)
         right += int(int(np.argmax(scores)) == a.target)
     return right / max(len(answers), 1)
 
@@ -125,15 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if not grounding_decides(g):  # the model reads only what grounding does not decide
             lm = item_log_probs(model, text, asked, context)
             fit = FitRow(asked.kind, design_rows(g.log_probs, lm, cands), cands.index(target))
-        answers.append(
-            DevAnswer(
-                tuple(g.log_probs),
-                fit,
-                "no-evidence" in g.flags,
-                cands.index(target),
-                "involved" in g.flags,
-            )
-        )
+        answers.append(DevAnswer(g, fit, cands.index(target)))
     sweep: dict[str, float] = {}
     best: tuple[float, float, bool, dict[str, list[FitRow]], dict[str, Any]] | None = None
     for involved in (False, True):
