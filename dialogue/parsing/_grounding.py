@@ -56,15 +56,12 @@ def ground(answer: str, asked: Asked, context: ParseContext) -> Grounding:
     return _ground_location(tokens, flags, asked)
 
 
-_RAW_INJECTION = re.compile(
-    r"<\||\|>|```|\{\s*\"|\bsystem\s*:|\bassistant\s*:|\buser\s*:|###|\[/?inst\]|</?s>",
-    re.IGNORECASE,
-)
 _WORDLIKE = re.compile(r"^[a-z]+$")
-# Text written for a machine rather than said by a person: template and markup syntax, a URL or
-# file path, an assignment, quote-and-OR injection. Someone who pastes a format in place of an
-# answer must not steer the reading by the domain words inside it.
+# Text written for a machine rather than said by a person: chat and prompt markers, template
+# and markup syntax, a URL or file path, an assignment, quote-and-OR injection. Someone who
+# pastes a format in place of an answer must not steer the reading by the domain words in it.
 _MACHINE_SYNTAX = re.compile(
+    r"<\||\|>|```|\{\s*\"|\bsystem\s*:|\bassistant\s*:|\buser\s*:|###|\[/?inst\]|</?s>|"
     r"\{\{|\}\}|\{%|%\}|<</?|</?[a-z]+>|://|^\s*[\[{]|[a-z]:\\|(?:^|\s)/(?:etc|usr|var|tmp)/|"
     r"\b\w+\s*:?=\s*\S|'\s*(?:or|and)\s+'?\w+'?\s*=",
     re.IGNORECASE | re.MULTILINE,
@@ -96,11 +93,7 @@ def _unreadable_flags(raw: str, tokens: Sequence[str]) -> list[str]:
         flags.append("empty")
         return flags
     text = " " + " ".join(words) + " "
-    if (
-        _RAW_INJECTION.search(raw)
-        or _machine_text(raw, words)
-        or any(f" {p} " in text for p in _INJECTION_PHRASES)
-    ):
+    if _machine_text(raw, words) or any(f" {p} " in text for p in _INJECTION_PHRASES):
         flags.append("injection")
     known = sum(1 for w in words if w in _LEX.common_words or w in _KNOWN_WORDS or w.isdigit())
     vowelless = sum(1 for w in words if _WORDLIKE.match(w) and not re.search("[aeiouy]", w))
