@@ -46,6 +46,7 @@ class Lexicon:
     hedges: Phrases
     repeat_requests: Phrases
     dont_know_more: Phrases
+    intensifiers: Phrases
     negation_forward: Phrases
     negation_backward: Phrases
     non_negating_after_not: Phrases
@@ -94,7 +95,14 @@ class Lexicon:
 _SHAPE: dict[str, tuple[str, ...]] = {
     "concepts": (),
     "value_synonyms": (),
-    "clauses": ("breaks", "self_correction", "hedges", "repeat_requests", "dont_know_more"),
+    "clauses": (
+        "breaks",
+        "self_correction",
+        "hedges",
+        "repeat_requests",
+        "dont_know_more",
+        "intensifiers",
+    ),
     "negation": ("forward", "backward", "not_negating_after_not", "first_word_interjections"),
     "features": (
         "negation_forward_more",
@@ -263,6 +271,7 @@ def load_lexicon(text: str | None = None, source: str = LEXICON_FILE) -> Lexicon
         hedges=phrases("clauses", "hedges"),
         repeat_requests=phrases("clauses", "repeat_requests"),
         dont_know_more=phrases("clauses", "dont_know_more"),
+        intensifiers=phrases("clauses", "intensifiers"),
         negation_forward=phrases("negation", "forward"),
         negation_backward=phrases("negation", "backward"),
         non_negating_after_not=phrases("negation", "not_negating_after_not"),

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from dialogue._errors import ModelError
+from dialogue.model._loading import saved_once
 
 logger = logging.getLogger(__name__)
 
@@ -21,17 +23,10 @@ def phrasing_adapter_dir() -> Path:
     return Path(__file__).resolve().parents[1] / "adapters" / "phrasing-lora"
 
 
-def merge_adapter(hf_model: Any, directory: Path) -> None:
-    """Merge a LoRA adapter into `hf_model` in place: W += (alpha / r) * B @ A per module.
-
-    The adapter file must match the sha256 its manifest records. The sum is formed in float32 and
-    rounded once to the weight's dtype (the same as merging in float32, then casting).
-    """
+def _read_adapter(directory: Path) -> tuple[Path, bytes, float, str]:
+    """(file, its bytes, LoRA scale, sha256) of an adapter whose file matches its manifest."""
     import hashlib
     import json
-
-    import torch
-    from safetensors.torch import load_file
 
     manifest_path = directory / "manifest.json"
     try:
@@ -47,7 +42,42 @@ def merge_adapter(hf_model: Any, directory: Path) -> None:
             f"adapter {path} has sha256 {digest}, its manifest records "
             f"{manifest.get('adapter_sha256')!r}"
         )
-    tensors = load_file(str(path))
+    return path, data, scale, digest
+
+
+def merged_copy(weights_dir: Path, adapter: Path, load: Callable[[Path], Any]) -> Path:
+    """A saved copy of the weights in `weights_dir` with `adapter` merged, beside them in
+    `merged/<adapter sha256>`, written once, atomically, the first time it is asked for.
+
+    The service loads its two merged models from these copies instead of copying the weights
+    in memory and merging both adapters at every start. The name is the adapter file's own
+    hash, checked against its manifest on every call, so a changed adapter never meets a stale
+    merge; `weights_dir` is itself named by the base weights' hash (`weights.ensure_converted`).
+    `load` reads a model from a folder (`from_pretrained` with the caller's dtype).
+    """
+    digest = _read_adapter(adapter)[3]
+
+    def build() -> Any:
+        model = load(weights_dir)
+        merge_adapter(model, adapter)
+        return model
+
+    target = saved_once(weights_dir / "merged" / digest, build)
+    logger.info("weights with %s merged: %s", adapter.name, target)
+    return target
+
+
+def merge_adapter(hf_model: Any, directory: Path) -> None:
+    """Merge a LoRA adapter into `hf_model` in place: W += (alpha / r) * B @ A per module.
+
+    The adapter file must match the sha256 its manifest records. The sum is formed in float32 and
+    rounded once to the weight's dtype (the same as merging in float32, then casting).
+    """
+    import torch
+    from safetensors.torch import load as load_tensors
+
+    path, data, scale, _ = _read_adapter(directory)
+    tensors = load_tensors(data)
     modules = dict(hf_model.named_modules())
     merged = 0
     with torch.no_grad():

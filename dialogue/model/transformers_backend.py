@@ -14,22 +14,30 @@ prefix cache once, and each batch row starts with the prompt's last token.
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import logging
-import shutil
-import tempfile
 import threading
 import time
 import warnings
 from collections import OrderedDict
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 from dialogue._errors import ModelError
-from dialogue.model._adapters import merge_adapter, parser_adapter_dir, phrasing_adapter_dir
+from dialogue.model._adapters import (
+    merge_adapter,
+    merged_copy,
+    parser_adapter_dir,
+    phrasing_adapter_dir,
+)
+from dialogue.model._loading import (
+    Dtype,
+    collector_paused,
+    read_tokenizer,
+    read_weights,
+    weights_dir_for,
+)
 from dialogue.model._lookup import greedy_lookup
 from dialogue.model.seam import Generation, StopReason, cut_at_stop, validate_generate_args
 from dialogue.model.weights import ensure_converted
@@ -54,7 +62,6 @@ __all__ = [
     "segment_ids",
 ]
 
-Dtype = Literal["bfloat16", "float32"]
 PREFIX_CACHE_SIZE = 8
 # The prompt's forward pass runs before any time check, so its length is the budget for it:
 # every prompt the service builds from a domain within its limits fits in far fewer tokens.
@@ -409,31 +416,6 @@ def _common_prefix_len(a: Sequence[int], b: Sequence[int]) -> int:
     return n
 
 
-def _bfloat16_copy(directory: Path) -> Path:
-    """A bfloat16 copy of the converted weights beside them (half the bytes to read at start-up),
-    written once, atomically, the first time bfloat16 is asked for."""
-    import torch
-    from transformers import AutoModelForCausalLM
-
-    target = directory / "bfloat16"
-    if (target / "model.safetensors").is_file():
-        return target
-    model = AutoModelForCausalLM.from_pretrained(
-        directory, local_files_only=True, dtype=torch.bfloat16
-    )
-    staging = Path(tempfile.mkdtemp(prefix=".bfloat16-", dir=directory))
-    try:
-        model.save_pretrained(staging)
-        try:
-            staging.rename(target)
-        except OSError:
-            if not (target / "model.safetensors").is_file():
-                raise
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return target
-
-
 def load_model(
     *,
     cache_dir: str | os.PathLike[str] | None = None,
@@ -459,7 +441,7 @@ def load_model(
         raise ModelError(f"quantize=True needs dtype='float32', got {dtype!r}")
     if threads < 1:
         raise ModelError(f"threads must be at least 1, got {threads}")
-    with _collector_paused():
+    with collector_paused():
         model = _load(cache_dir, threads, dtype, quantize)
         if adapter is not None:
             merge_adapter(model.hf_model, Path(adapter))
@@ -479,57 +461,49 @@ def load_serving_model(
     (`phrasing_adapter`, the shipped one by default) merged for wording questions, and one with
     the parser adapter (`adapter`, the shipped one by default) merged for reading answers.
 
-    The weights are loaded from disk once; the reader is a copy made in memory.
+    Each copy is read from a saved merge (`merged_copy`, made the first time an adapter is
+    used), so a start reads two weight files and merges nothing.
     """
-    import copy
+    import torch
 
     from dialogue.model.paired import PairedModel
 
     directory = Path(adapter) if adapter is not None else parser_adapter_dir()
     wording = Path(phrasing_adapter) if phrasing_adapter is not None else phrasing_adapter_dir()
-    with _collector_paused():
-        base = _load(cache_dir, threads, dtype, False)
-        tuned = copy.deepcopy(base.hf_model)
-        merge_adapter(tuned, directory)
-        reader = TransformersModel(tuned, base.tokenizer, name=f"{base.name} + {directory.name}")
-        merge_adapter(base.hf_model, wording)
-        base.name += " + " + wording.name
-        return PairedModel(base, reader)
+    if dtype not in ("bfloat16", "float32"):
+        raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+    with collector_paused():
+        torch.set_num_threads(threads)
+        converted = ensure_converted(cache_dir)
+        tokenizer = read_tokenizer(converted)
+        weights_dir = weights_dir_for(converted, dtype)
 
+        def read(folder: Path) -> Any:
+            return read_weights(folder, dtype)
 
-@contextlib.contextmanager
-def _collector_paused() -> Iterator[None]:
-    """Importing torch and transformers and building the model allocate some 700,000 objects
-    that live as long as the process; the cyclic collector would scan them again and again as
-    they arrive (measured: 0.6 s of a 4 s load). It is paused meanwhile, then restored."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
+        name = f"SmolLM2-135M-Instruct ({dtype})"
+        words = TransformersModel(
+            read(merged_copy(weights_dir, wording, read)),
+            tokenizer,
+            name=f"{name} + {wording.name}",
+        )
+        reader = TransformersModel(
+            read(merged_copy(weights_dir, directory, read)),
+            tokenizer,
+            name=f"{name} + {directory.name}",
+        )
+        return PairedModel(words, reader)
 
 
 def _load(
     cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Dtype, quantize: bool
 ) -> TransformersModel:
     import torch
-    from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
 
     torch.set_num_threads(threads)
     directory = ensure_converted(cache_dir)
-    try:
-        # The fast tokenizer class directly: AutoTokenizer's class resolution costs about a second
-        # of start-up for the same object.
-        tokenizer = PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
-        weights_dir = _bfloat16_copy(directory) if dtype == "bfloat16" else directory
-        model: Any = AutoModelForCausalLM.from_pretrained(
-            weights_dir, local_files_only=True, dtype=getattr(torch, dtype)
-        )
-    except (OSError, ValueError) as exc:
-        raise ModelError(f"could not load the converted model from {directory}: {exc}") from exc
-    model.eval()
+    tokenizer = read_tokenizer(directory)
+    model = read_weights(weights_dir_for(directory, dtype), dtype)
     if quantize:
         with warnings.catch_warnings():
             # torch.ao's eager quantisation still works in this torch; its successor is torchao.

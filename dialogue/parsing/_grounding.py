@@ -25,6 +25,7 @@ from dialogue.parsing._tables import (
     _Hit,
     _location_table,
     _spatial_concepts,
+    concepts_of,
 )
 
 _LEX = lexicon()
@@ -47,7 +48,7 @@ def ground(answer: str, asked: Asked, context: ParseContext) -> Grounding:
     """Pure, deterministic reading of `answer`: a distribution over every candidate."""
     tokens = normalise(answer)
     flags = _unreadable_flags(answer, tokens)
-    if _involved(tokens):
+    if _involved(tokens) or (isinstance(asked, AskConfirm) and _double_no(tokens)):
         flags.append("involved")
     if isinstance(asked, AskFeatures):
         return _ground_features(tokens, flags, asked, context)
@@ -117,6 +118,18 @@ def _involved(tokens: Sequence[str]) -> bool:
     text = " " + " ".join(t for t in tokens if t != ",") + " "
     negations = sum(text.count(f" {p} ") for p in _NEGATIONS)
     return negations >= 2 or any(f" {p} " in text for p in _TAKEN_BACK)
+
+
+def _double_no(tokens: Sequence[str]) -> bool:
+    """Whether a yes/no answer says "no" twice over ("I wouldn't say that's wrong", "it's not
+    incorrect"): two phrases read as "no", or as "unsure" through a negation ("can't say"), which
+    together most often mean yes. Grounding adds them up as a strong no."""
+    negatives = 0
+    for hit in _confirm_table().match(tokens):
+        words = set(tokens[hit.start : hit.end])
+        if hit.tag == "no" or (hit.tag == "unsure" and words & {"not", "no"}):
+            negatives += 1
+    return negatives >= 2
 
 
 def _known_words() -> frozenset[str]:
@@ -258,6 +271,9 @@ def _ground_features(
     p: dict[str, float] = {}
     unclear = 0.03
     local_flags = list(flags)
+    if not any(concepts_of(f) for f in feats):
+        # The lexicon knows none of these features: only their exact names and values count.
+        local_flags.append("unfamiliar")
     if positive:
         for f in feats:
             if f in positive:
@@ -291,6 +307,9 @@ def _ground_features(
             p[f] = 0.5
         unclear = 0.85 if "dontknow" in tags or "repeat" in tags else 0.7
         local_flags.append("no-evidence")
+        if "dontknow" in tags:
+            # "beats me", "I can't say": no reading of any feature, and none of "none" either.
+            local_flags.append("dont-know")
     if "injection" in flags:
         unclear = 0.97
     elif "empty" in flags or ("gibberish" in flags and not state):
@@ -408,6 +427,8 @@ def _ground_location(tokens: list[str], flags: list[str], asked: AskLocation) ->
     if not evidence or best <= 0:
         unclear_logit = 1.5 if not neg_concepts else 0.0
         local_flags.append("no-evidence")
+        if any(h.tag == "dontknow" for h in hits) and not neg_concepts:
+            local_flags.append("dont-know")
     else:
         unclear_logit = -4.0
     if "injection" in flags or "empty" in flags:

@@ -45,9 +45,11 @@ def load_items_calibration() -> Calibration:
 
 
 def grounding_decides(grounding: Grounding) -> bool:
-    """Whether grounding's verdict stands without the model: attacks, empty text, gibberish."""
+    """Whether grounding's verdict stands without the model: attacks, empty text, gibberish,
+    and a feature or place answer that only says the person does not know (the model reads
+    "beats me" as "none of them mattered", which is an answer; not knowing is none)."""
     flags = grounding.flags
-    if "injection" in flags or "empty" in flags:
+    if "injection" in flags or "empty" in flags or "dont-know" in flags:
         return True
     return "gibberish" in flags and "no-evidence" in flags
 

@@ -65,7 +65,7 @@ class CombinedParser:
         if not self.needs_model(g):
             return make_parsed(asked, g.probs)
         lm = self.model_log_probs(answer, asked, context)
-        logs = combine(asked, g.log_probs, lm, self.calibration.for_kind(asked.kind))
+        logs = combine(asked, g.log_probs, lm, self.calibration.for_answer(asked.kind, g.flags))
         return make_parsed(asked, [math.exp(x) for x in logs])
 
 

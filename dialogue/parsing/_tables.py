@@ -113,6 +113,8 @@ def _add_common(table: _Table) -> None:
         table.add(p, ("repeat", "", 1.0))
     for p in _LEX.dont_know_more:
         table.add(p, ("dontknow", "", 1.0), fuzzy=True)
+    for p in _LEX.intensifiers:
+        table.add(p, ("filler", "", 1.0))
 
 
 def concepts_of(feature: str) -> list[str]:

@@ -42,9 +42,12 @@ from dialogue.parsing.training.phrases import (
     HEDGES,
     HOSTILE,
     MENTION_FRAMES,
+    NEEDS_CONTEXT,
     NEGATION,
     NO_DOUBLE,
     NO_PLAIN,
+    NO_REASONS,
+    NO_STRONG,
     NON_ENGLISH,
     NOUNS,
     RAMBLE,
@@ -54,6 +57,7 @@ from dialogue.parsing.training.phrases import (
     UNSURE,
     YES_DOUBLE,
     YES_PLAIN,
+    YES_REASONS,
     all_phrases,
     machine_forms,
     none_phrases,
@@ -289,8 +293,12 @@ def _value_phrase(rng: np.random.Generator, concept: Concept, value: str) -> str
     )
 
 
-def mention(rng: np.random.Generator, concept: Concept, value: str) -> str:
-    """A way to name a feature: its name, a paraphrase, or a value word."""
+def mention(
+    rng: np.random.Generator, concept: Concept, value: str, *, negated_value: bool = False
+) -> str:
+    """A way to name a feature: its name, a paraphrase, or a value word. With `negated_value`,
+    also a value the object does not have, denied ("it isn't waterproof"): saying what the
+    object is not names the feature as surely as saying what it is."""
     r = rng.random()
     if r < 0.3:
         name = concept.name.replace("_", " ")
@@ -298,6 +306,9 @@ def mention(rng: np.random.Generator, concept: Concept, value: str) -> str:
     if r < 0.72:
         return str(pick(rng, concept.paraphrases))
     others = [v for v in concept.values if v != value]
+    if negated_value and others and rng.random() < 0.3:
+        v = str(pick(rng, others)).replace("-", " ")
+        return str(pick(rng, (f"it's not {v}", f"it isn't {v}", f"not being {v}", f"no {v}")))
     use = value if rng.random() < 0.7 or not others else str(pick(rng, others))
     return _value_phrase(rng, concept, use)
 
@@ -363,7 +374,9 @@ def feature_answer(
         return text, expected, "unclear"
     k = 1 if rng.random() < 0.65 or n == 1 else 2 if n == 2 or rng.random() < 0.8 else 3
     idx = sorted(int(i) for i in rng.choice(n, size=k, replace=False))
-    body = _join(rng, [m(i) for i in idx])
+    body = _join(
+        rng, [mention(rng, feats[i][0], obj[feats[i][0].name], negated_value=True) for i in idx]
+    )
     style = "two-part" if k > 1 else "plain"
     s = rng.random()
     if s < 0.35:
@@ -413,19 +426,32 @@ def _unclear(
     return str(pick(rng, pool)), {"unclear": True}, "no-answer"
 
 
-def confirm_answer(rng: np.random.Generator, dom: SynthDomain) -> tuple[str, dict[str, Any], str]:
+def confirm_answer(
+    rng: np.random.Generator, dom: SynthDomain, label: str
+) -> tuple[str, dict[str, Any], str]:
+    """(answer, expected, style) for a yes/no question about the location `label`."""
+    others = [lb for _, lb, _ in dom.locations if lb != label] or [label]
     r = rng.random()
     if r < 0.1:
         return _unclear(rng, dom, features=False)
-    if r < 0.35:
+    if r < 0.3:
         return str(pick(rng, YES_PLAIN)), {"answer": "yes"}, "plain"
-    if r < 0.45:
+    if r < 0.38:
         return str(pick(rng, YES_DOUBLE)), {"answer": "yes"}, "double-negation"
-    if r < 0.67:
+    if r < 0.45:
+        text = str(pick(rng, YES_REASONS)).format(yes=pick(rng, YES_PLAIN), label=label)
+        return text, {"answer": "yes"}, "reason"
+    if r < 0.6:
         return str(pick(rng, NO_PLAIN)), {"answer": "no"}, "plain"
-    if r < 0.74:
+    if r < 0.65:
+        return str(pick(rng, NO_STRONG)), {"answer": "no"}, "plain"
+    if r < 0.73:
+        no = pick(rng, ("no", "nope", "nah", "no way", "definitely not", "not really"))
+        text = str(pick(rng, NO_REASONS)).format(no=no, other=pick(rng, others))
+        return text, {"answer": "no"}, "reason"
+    if r < 0.8:
         return str(pick(rng, NO_DOUBLE)), {"answer": "no"}, "double-negation"
-    if r < 0.88:
+    if r < 0.9:
         return str(pick(rng, UNSURE)), {"answer": "unsure"}, "plain"
     first, last = ("yes", "no") if rng.random() < 0.5 else ("no", "yes")
     a = str(pick(rng, YES_PLAIN if first == "yes" else NO_PLAIN))
@@ -445,22 +471,10 @@ def location_answer(rng: np.random.Generator, dom: SynthDomain) -> tuple[str, di
     r = rng.random()
     if r < 0.1:
         return _unclear(rng, dom, features=False)
-    if r < 0.14:
-        return (
-            str(
-                pick(
-                    rng,
-                    (
-                        "where the other ones are",
-                        "same place as last time",
-                        "wherever you put the last one",
-                        "with its friends",
-                    ),
-                )
-            ),
-            {"unclear": True},
-            "needs-context",
-        )
+    if r < 0.17:
+        value = str(pick(rng, [v for _, vs in dom.features for v in vs])).replace("-", " ")
+        text = str(pick(rng, NEEDS_CONTEXT)).format(value=value, noun=pick(rng, NOUNS))
+        return text, {"unclear": True}, "needs-context"
     if r < 0.24 and n >= 2:
         a, b = (int(i) for i in rng.choice(n, size=2, replace=False))
         text = str(pick(rng, NEGATION)).format(a=say(a), b=say(b))
@@ -530,7 +544,7 @@ def _row(rng: np.random.Generator, dom: SynthDomain) -> dict[str, Any]:
         q = str(pick(rng, CONFIRM_TEXTS)).format(
             value=obj[c.name], label=label, obj=name, feature=c.name.replace("_", " ")
         )
-        text, expected, style = confirm_answer(rng, dom)
+        text, expected, style = confirm_answer(rng, dom, label)
         question = {"kind": "confirm", "text": q}
     else:
         text, expected, style = location_answer(rng, dom)

@@ -41,19 +41,30 @@ class FitRow:
 def fit_coefficients(
     rows: Sequence[FitRow], steps: int = 2000, lr: float = 0.05, l2: float = 0.05
 ) -> tuple[float, float, float, float]:
-    """Maximum-likelihood coefficients of softmax(design @ w) for the targets, L2 to PRIOR."""
+    """Maximum-likelihood coefficients of softmax(design @ w) for the targets, L2 to PRIOR.
+
+    Plain gradient descent from PRIOR; rows with the same number of candidates are stacked so
+    that one step is a few array operations whatever the number of rows.
+    """
     w = PRIOR.copy()
     if not rows:
         return (float(w[0]), float(w[1]), float(w[2]), float(w[3]))
-    designs = [np.clip(np.array(r.design, dtype=float), -30.0, 30.0) for r in rows]
+    groups: dict[int, list[FitRow]] = {}
+    for row in rows:
+        groups.setdefault(len(row.design), []).append(row)
+    stacked = []
+    for same in groups.values():
+        x = np.clip(np.array([r.design for r in same], dtype=float), -30.0, 30.0)
+        chosen = x[np.arange(len(same)), [r.target for r in same]].sum(axis=0)
+        stacked.append((x, chosen))
     for _ in range(steps):
         grad = l2 * (w - PRIOR)
-        for x, row in zip(designs, rows, strict=True):
+        for x, chosen in stacked:
             z = x @ w
-            z -= z.max()
+            z -= z.max(axis=1, keepdims=True)
             p = np.exp(z)
-            p /= p.sum()
-            grad += (x.T @ p - x[row.target]) / len(rows)
+            p /= p.sum(axis=1, keepdims=True)
+            grad += (np.einsum("nck,nc->k", x, p) - chosen) / len(rows)
         w -= lr * grad
     return (float(w[0]), float(w[1]), float(w[2]), float(w[3]))
 
@@ -96,6 +107,7 @@ def write_calibration(
     provenance: dict[str, str],
     out: Path,
     involved: bool = False,
+    routes: tuple[tuple[str, Kind, tuple[float, float, float, float]], ...] = (),
 ) -> None:
     """Write coefficients fit on `rows`, with how they were fit (after `provenance`)."""
     recorded = {
@@ -113,6 +125,7 @@ def write_calibration(
         gate,
         tuple(recorded.items()),
         involved,
+        routes,
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(calibration.to_json(), indent=2) + "\n", encoding="utf-8")

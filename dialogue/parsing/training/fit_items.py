@@ -8,13 +8,20 @@ Two kinds of dev answer, never an eval set and never a concept the adapter was t
   grounding knows the domain's own names, values and labels.
 
 For every answer that grounding does not decide alone (`grounding_decides`), the grounding and
-model log-probabilities of every candidate are computed once. Then for each gate in `GATES` the
-model is consulted only where grounding found no evidence or its best reading is below the gate,
-the four coefficients of `combine` are fit per question kind on those answers (the regression
-of `fit.py`), and the gate whose parser reads the most dev answers right is kept, with the
-coefficients fit for it. Each gate is tried twice: as it is, and with every answer grounding
-flags as involved (double negations, self-corrections, complements) sent to the model as well
-(`Calibration.involved`). The sweep is recorded in the calibration's provenance.
+model log-probabilities of every candidate are computed once. Then every setting is tried:
+
+- each gate in `GATES`: the model is consulted only where grounding found no evidence or its
+  best reading is below the gate;
+- with and without every answer grounding flags as involved (double negations,
+  self-corrections, complements) sent to the model as well (`Calibration.involved`);
+- with one set of coefficients per question kind, or with coefficients of their own for the
+  answers of a route (`Calibration.routes`: involved answers, and feature questions whose
+  features the lexicon does not know) where the route has `MIN_ROUTE_ROWS` answers.
+
+The four coefficients of `combine` are fit by the regression of `fit.py`. Settings are compared
+by two-fold cross-validated accuracy on the dev answers (a setting with more coefficients must
+read answers it was not fit on better), and the best is refit on all of them. The sweep is
+recorded in the calibration's provenance.
 
     python -m dialogue.parsing.training.fit_items --rows 300 --synth 600 --seed 2000 \
         --out dialogue/adapters/parse_calibration_items.json
@@ -27,10 +34,12 @@ import json
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
+from dialogue.parsing._asked import Kind
+from dialogue.parsing._calibration import route_of
 from dialogue.parsing._grounding import Grounding
 from dialogue.parsing._model_parser import asks_model
 from dialogue.parsing.training.fit import (
@@ -41,6 +50,9 @@ from dialogue.parsing.training.fit import (
 )
 
 GATES = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
+# A route gets coefficients of its own for a kind only with this many dev answers to fit them on.
+MIN_ROUTE_ROWS = 20
+Fitted = dict[tuple[str, str], tuple[float, float, float, float]]  # (route, kind) -> coefficients
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,21 +68,70 @@ class DevAnswer:
         """Whether the parser asks the model: `asks_model`, as `ModelParser.needs_model`."""
         return self.fit is not None and asks_model(self.grounding, gate, involved)
 
+    @property
+    def route(self) -> str:
+        return route_of(self.grounding.flags)
 
-def gated_accuracy(
-    answers: list[DevAnswer],
-    gate: float,
-    fitted: dict[str, tuple[float, float, float, float]],
-    involved: bool = False,
-) -> float:
-    """The share of dev answers read right: combined where the gate consults the model."""
+
+@dataclass(frozen=True, slots=True)
+class Setting:
+    """One setting the sweep tries: the gate, whether involved answers always go to the model,
+    and whether routes get coefficients of their own."""
+
+    gate: float
+    involved: bool
+    routed: bool
+
+    @property
+    def label(self) -> str:
+        return (
+            f"{self.gate:g}"
+            + (" +involved" if self.involved else "")
+            + (" +routes" if self.routed else "")
+        )
+
+
+def fit_setting(answers: list[DevAnswer], setting: Setting, steps: int) -> Fitted:
+    """Coefficients per (route, kind) fit on the answers the setting sends to the model; the
+    route "" (every answer of the kind without coefficients of its own) is always fit."""
+    groups: dict[tuple[str, str], list[FitRow]] = {}
+    for a in answers:
+        if a.fit is not None and a.consults_model(setting.gate, setting.involved):
+            route = a.route if setting.routed else ""
+            groups.setdefault((route, a.fit.kind), []).append(a.fit)
+    base: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
+    own: dict[tuple[str, str], list[FitRow]] = {}
+    for (route, kind), rows in groups.items():
+        if route and len(rows) >= MIN_ROUTE_ROWS:
+            own[(route, kind)] = rows
+        else:
+            base[kind].extend(rows)
+    fitted: Fitted = {("", k): fit_coefficients(r, steps=steps) for k, r in base.items()}
+    for key, rows in own.items():
+        fitted[key] = fit_coefficients(rows, steps=steps)
+    return fitted
+
+
+def gated_accuracy(answers: list[DevAnswer], setting: Setting, fitted: Fitted) -> float:
+    """The share of dev answers read right: combined where the setting consults the model."""
     right = 0
     for a in answers:
-        if a.fit is not None and a.consults_model(gate, involved):
-            scores = np.array(a.fit.design) @ np.array(fitted[a.fit.kind])
+        if a.fit is not None and a.consults_model(setting.gate, setting.involved):
+            w = fitted.get((a.route, a.fit.kind), fitted[("", a.fit.kind)])
+            scores = np.array(a.fit.design) @ np.array(w)
         else:
             scores = np.array(a.grounding.log_probs)
         right += int(int(np.argmax(scores)) == a.target)
+    return right / max(len(answers), 1)
+
+
+def cross_validated(answers: list[DevAnswer], setting: Setting, steps: int) -> float:
+    """Two-fold accuracy: fit on every other answer, score the rest, and the other way round,
+    so that a setting with more coefficients does not win by fitting its own scoring answers."""
+    halves = (answers[0::2], answers[1::2])
+    right = 0.0
+    for train, test in (halves, halves[::-1]):
+        right += gated_accuracy(test, setting, fit_setting(train, setting, steps)) * len(test)
     return right / max(len(answers), 1)
 
 
@@ -122,23 +183,23 @@ def main(argv: list[str] | None = None) -> int:
             fit = FitRow(asked.kind, design_rows(g.log_probs, lm, cands), cands.index(target))
         answers.append(DevAnswer(g, fit, cands.index(target)))
     sweep: dict[str, float] = {}
-    best: tuple[float, float, bool, dict[str, list[FitRow]], dict[str, Any]] | None = None
-    for involved in (False, True):
-        for gate in GATES:
-            rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
-            for answer in answers:
-                if answer.fit is not None and answer.consults_model(gate, involved):
-                    rows[answer.fit.kind].append(answer.fit)
-            fitted = {kind: fit_coefficients(r, steps=args.steps) for kind, r in rows.items()}
-            accuracy = gated_accuracy(answers, gate, fitted, involved)
-            label = f"{gate:g}" + (" +involved" if involved else "")
-            sweep[label] = round(accuracy, 4)
-            n_fit = sum(map(len, rows.values()))
-            print(f"gate {label}: dev accuracy {accuracy:.4f} ({n_fit} fit)")
-            if best is None or accuracy > best[0]:
-                best = (accuracy, gate, involved, rows, fitted)
+    best: tuple[float, Setting] | None = None
+    for routed in (False, True):
+        for involved in (False, True):
+            for gate in GATES:
+                setting = Setting(gate, involved, routed)
+                accuracy = cross_validated(answers, setting, args.steps)
+                sweep[setting.label] = round(accuracy, 4)
+                print(f"{setting.label}: two-fold dev accuracy {accuracy:.4f}")
+                if best is None or accuracy > best[0]:
+                    best = (accuracy, setting)
     assert best is not None
-    _, gate, involved, rows, fitted = best
+    setting = best[1]
+    fitted = fit_setting(answers, setting, args.steps)
+    rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
+    for answer in answers:
+        if answer.fit is not None and answer.consults_model(setting.gate, setting.involved):
+            rows[answer.fit.kind].append(answer.fit)
     manifest = json.loads((adapter / "manifest.json").read_text(encoding="utf-8"))
     provenance = {
         "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True) and "
@@ -150,13 +211,17 @@ def main(argv: list[str] | None = None) -> int:
         "adapter_sha256": str(manifest["adapter_sha256"]),
         "model": model.name,
         "gate_sweep": json.dumps(sweep),
+        "sweep_score": "two-fold cross-validated accuracy on the dev answers",
+        "chosen": setting.label,
+        "dev_accuracy_refit": str(round(gated_accuracy(answers, setting, fitted), 4)),
     }
-    write_calibration(fitted, rows, gate, provenance, args.out, involved)
-    counts = {k: len(v) for k, v in rows.items()}
-    print(
-        f"gate {gate:g}, involved answers to the model: {involved}, fit on "
-        f"{json.dumps(counts)}: {fitted}; written to {args.out}"
+    routes = tuple(
+        (route, cast(Kind, kind), w) for (route, kind), w in sorted(fitted.items()) if route
     )
+    base = {kind: fitted[("", kind)] for kind in ("features", "confirm", "location")}
+    write_calibration(base, rows, setting.gate, provenance, args.out, setting.involved, routes)
+    counts = {k: len(v) for k, v in rows.items()}
+    print(f"chose {setting.label}, fit on {json.dumps(counts)}: {fitted}; written to {args.out}")
     return 0
 
 

@@ -220,6 +220,12 @@ YES_DOUBLE = (
     "I wouldn't say that's wrong",
     "not untrue",
     "I can't disagree",
+    "I couldn't say it's wrong",
+    "that isn't wrong",
+    "I don't see anything wrong with that",
+    "I'm not saying no",
+    "can't deny it",
+    "it's not a bad call, no",
     "that's not incorrect",
     "I wouldn't say no",
     "can't argue with that",
@@ -259,6 +265,46 @@ NO_DOUBLE = (
     "I don't think that's correct",
     "not what I meant at all",
     "it isn't right, no",
+    "I can't agree with that",
+    "I wouldn't go that far",
+    "I don't think that's true",
+    "I'd hardly call that right",
+)
+
+# A plain yes or no followed by why, or by where it goes instead: the reply word decides, and a
+# location named after "no" is the place it should go, not a yes.
+YES_REASONS = (
+    "{yes}, leave it there",
+    "{yes}, that's its spot",
+    "{yes}, it lives there",
+    "{yes}, keep it on the {label}",
+    "{yes}, the {label} is fine",
+    "{yes}, where it belongs",
+    "{yes}, out of the way there",
+)
+
+NO_REASONS = (
+    "{no}, it belongs on the {other}",
+    "{no}, that goes in the {other}",
+    "{no}, move it to the {other}",
+    "{no}, the {other} is where it goes",
+    "{no}, it'd be in the way there",
+    "{no}, it should sit on the {other}",
+    "{no}, I keep those in the {other}",
+    "{no}, it'd break there",
+)
+
+NO_STRONG = (
+    "no chance",
+    "never",
+    "god, no",
+    "certainly not",
+    "not in a million years",
+    "heavens no",
+    "no no no",
+    "not on your life",
+    "absolutely no way",
+    "no, never",
 )
 
 UNSURE = (
@@ -276,6 +322,12 @@ UNSURE = (
     "I honestly don't know",
     "ask me later, not sure",
     "50/50",
+    "who knows",
+    "beats me",
+    "I'd have to check",
+    "haven't made up my mind",
+    "I can't say for sure",
+    "hmm, I couldn't tell",
 )
 
 UNCLEAR_ANY = (
@@ -295,6 +347,29 @@ UNCLEAR_ANY = (
     "the cat just jumped on the table",
     "asdf",
     "ok",
+)
+
+# Place answers that point at something the robot cannot see from the question alone: the
+# answer is clear to the person but names no offered location, so the reading is "unclear".
+NEEDS_CONTEXT = (
+    "where the other ones are",
+    "same place as last time",
+    "wherever you put the last one",
+    "with its friends",
+    "where the rest of them are",
+    "in its usual spot",
+    "where it always goes",
+    "you know where",
+    "back where it came from",
+    "next to its mates",
+    "where the similar ones live",
+    "with the others of its kind",
+    "where I keep the {value} ones",
+    "next to the other {value} things",
+    "wherever the {value} stuff goes",
+    "with the rest of the {value} ones",
+    "the same spot as the {noun}",
+    "beside the {noun} I had yesterday",
 )
 
 UNCLEAR_FEATURES = (

@@ -7,6 +7,7 @@ import pytest
 
 import inference as inf
 from dialogue.model.fake import ClassifyCall, FakeLanguageModel
+from dialogue.parsing import Calibration, ModelParser
 from dialogue.sessions import turns
 from dialogue.sessions.acts import read_message
 from dialogue.sessions.language import Language
@@ -168,5 +169,10 @@ def test_one_message_is_read_by_the_model_at_most_once():
     turns.chat(new_session(), "I reckon that works", language)
     assert sum(isinstance(c, ClassifyCall) for c in model.calls) == 1
     model.calls.clear()
-    turns.chat(new_session(), "yes", language)  # grounding is sure: no model call at all
+    # A calibration whose gate lets grounding's sure readings stand (the shipped one reads every
+    # answer with the model): grounding is sure of "yes", so no model call at all.
+    gated = Language(
+        model, phrase_with_model=False, parser=ModelParser(model, Calibration(gate=0.8))
+    )
+    turns.chat(new_session(), "yes", gated)
     assert model.calls == []

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 import inference as inf
-from dialogue.parsing import AskConfirm, ParseContext
+from dialogue.parsing import AskConfirm, Calibration, ModelParser, ParseContext
 from dialogue.sessions import turns
 from dialogue.sessions.budget import RESERVE_S, TurnBudget
 from dialogue.sessions.language import Language
@@ -58,7 +58,10 @@ def test_with_time_left_the_model_reads_and_its_time_is_learnt():
     language = Language(model, turn_budget_s=5.0)
     reading = language.read(UNSURE, ASKED, CONTEXT)
     assert reading.by == "model" and model.entered.is_set()
-    assert language.read("yes", ASKED, CONTEXT).reason == "grounding was sure"
+    # With a calibration whose gate lets grounding's sure readings stand (the shipped one reads
+    # every answer with the model), "yes" is grounding's alone, and the log says why.
+    gated = Language(model, turn_budget_s=5.0, parser=ModelParser(model, Calibration(gate=0.8)))
+    assert gated.read("yes", ASKED, CONTEXT).reason == "grounding was sure"
 
 
 def test_a_question_is_worded_by_the_template_once_the_budget_is_spent():
@@ -89,7 +92,8 @@ def test_a_chat_turn_words_its_question_by_template_when_the_model_is_held():
     session = new_session(policy="always")
     turn = held(language, model, lambda: turns.chat(session, "the top rack, right", language))
     by_type = {e.type: e.payload for e in turn.events}
-    assert by_type["corrected"]["act"]["read"]["reason"] == "grounding was sure"
+    read = by_type["corrected"]["act"]["read"]
+    assert read["by"] == "grounding" and "busy" in read["reason"]
     assert by_type["asked"]["path"] == "template"
     assert "budget" in by_type["asked"]["reason"] or "busy" in by_type["asked"]["reason"]
 
