@@ -63,8 +63,27 @@ def merged_copy(weights_dir: Path, adapter: Path, load: Callable[[Path], Any]) -
         return model
 
     target = saved_once(weights_dir / "merged" / digest, build)
+    target.touch()  # its last use, which decides what `_prune_merges` keeps
+    _prune_merges(target.parent, keep=KEPT_MERGES)
     logger.info("weights with %s merged: %s", adapter.name, target)
     return target
+
+
+# Saved merges kept: the service's two adapters, and two more for the adapters of a previous
+# version or another checkout sharing the cache. Each is a full copy of the weights (270 MB).
+KEPT_MERGES = 4
+
+
+def _prune_merges(folder: Path, keep: int) -> None:
+    """Delete all but the `keep` most recently used saved merges in `folder`. A process that
+    still reads a deleted one keeps its open, memory-mapped file."""
+    import shutil
+
+    merges = [p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    merges.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+    for stale in merges[keep:]:
+        shutil.rmtree(stale, ignore_errors=True)
+        logger.info("removed the saved merge %s (not used lately)", stale)
 
 
 def merge_adapter(hf_model: Any, directory: Path) -> None:

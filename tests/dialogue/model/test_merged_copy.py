@@ -103,3 +103,28 @@ def test_an_adapter_that_does_not_match_its_manifest_is_refused(tiny: Path, tmp_
     save_file(tensors, str(adapter / "adapter.safetensors"))  # changed after its manifest
     with pytest.raises(ModelError, match="its manifest records"):
         merged_copy(tiny, adapter, _read)
+
+
+def test_only_the_most_recently_used_merges_are_kept(tiny: Path, tmp_path: Path):
+    import os
+
+    from dialogue.model import _adapters
+
+    keep = _adapters.KEPT_MERGES
+    adapters = [_adapter(tmp_path / f"lora{i}", seed=i) for i in range(keep + 1)]
+    saved = []
+    for i, adapter in enumerate(adapters[:keep]):
+        saved.append(merged_copy(tiny, adapter, _read))
+        os.utime(saved[-1], (1_000_000 + i, 1_000_000 + i))  # used one after another
+    loads: list[Path] = []
+
+    def counting(folder: Path) -> torch.nn.Module:
+        loads.append(folder)
+        return _read(folder)
+
+    # Using the first again reads its saved copy and makes it the most recently used ...
+    assert merged_copy(tiny, adapters[0], counting) == saved[0] and loads == []
+    # ... so one more merge removes the second, now the least recently used.
+    merged_copy(tiny, adapters[keep], counting)
+    kept = {p.name for p in (tiny / "merged").iterdir()}
+    assert len(kept) == keep and saved[0].name in kept and saved[1].name not in kept
