@@ -118,7 +118,6 @@ def test_unreadable_answers_are_unclear(answer: str, asked) -> None:
         ("it depends", "unsure"),
         ("yes and no", "unsure"),
         ("definitely not", "no"),
-        ("not wrong", "yes"),
     ],
 )
 def test_confirm_answers(answer: str, expected: str) -> None:

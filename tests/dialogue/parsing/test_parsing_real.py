@@ -40,3 +40,23 @@ def test_real_model_scores_every_candidate(model) -> None:
     parsed = parser.parse("it could shatter", FEATURES, CUP)
     assert parsed.value in candidates(FEATURES)
     assert abs(sum(p for _, p in parsed.probabilities) - 1) < 1e-9
+
+
+@pytest.fixture(scope="module")
+def reader():
+    from dialogue.model.transformers_backend import load_model, parser_adapter_dir
+
+    return load_model(adapter=parser_adapter_dir())
+
+
+@pytest.mark.parametrize("answer", ["not wrong", "that's not incorrect", "it's not untrue"])
+def test_the_shipped_parser_reads_double_negations_that_grounding_leaves_to_it(
+    reader, answer
+) -> None:
+    """The lexicon has no double negations: grounding flags the answer as involved (it says no
+    twice), and the fine-tuned model reads it as the yes it is."""
+    from dialogue.parsing import ModelParser, ground
+
+    asked = AskConfirm("Do glass items go on the top rack?")
+    assert "involved" in ground(answer, asked, CUP).flags
+    assert ModelParser(reader).parse(answer, asked, CUP).value == "yes"
