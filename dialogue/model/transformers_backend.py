@@ -435,12 +435,9 @@ def load_model(
     It is not the default: on our ranking checks it moved scores by up to 10 nats and reordered
     candidates, where bfloat16 stayed within 0.3 of float32 with the same rankings.
     """
-    if dtype not in ("bfloat16", "float32"):
-        raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+    _check_load_arguments(threads, dtype)
     if quantize and dtype != "float32":
         raise ModelError(f"quantize=True needs dtype='float32', got {dtype!r}")
-    if threads < 1:
-        raise ModelError(f"threads must be at least 1, got {threads}")
     with collector_paused():
         model = _load(cache_dir, threads, dtype, quantize)
         if adapter is not None:
@@ -464,24 +461,18 @@ def load_serving_model(
     Each copy is read from a saved merge (`merged_copy`, made the first time an adapter is
     used), so a start reads two weight files and merges nothing.
     """
-    import torch
-
     from dialogue.model.paired import PairedModel
 
     directory = Path(adapter) if adapter is not None else parser_adapter_dir()
     wording = Path(phrasing_adapter) if phrasing_adapter is not None else phrasing_adapter_dir()
-    if dtype not in ("bfloat16", "float32"):
-        raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+    _check_load_arguments(threads, dtype)
     with collector_paused():
-        torch.set_num_threads(threads)
-        converted = ensure_converted(cache_dir)
-        tokenizer = read_tokenizer(converted)
-        weights_dir = weights_dir_for(converted, dtype)
+        tokenizer, weights_dir = _open_cache(cache_dir, threads, dtype)
 
         def read(folder: Path) -> Any:
             return read_weights(folder, dtype)
 
-        name = f"SmolLM2-135M-Instruct ({dtype})"
+        name = _model_name(dtype)
         words = TransformersModel(
             read(merged_copy(weights_dir, wording, read)),
             tokenizer,
@@ -500,10 +491,8 @@ def _load(
 ) -> TransformersModel:
     import torch
 
-    torch.set_num_threads(threads)
-    directory = ensure_converted(cache_dir)
-    tokenizer = read_tokenizer(directory)
-    model = read_weights(weights_dir_for(directory, dtype), dtype)
+    tokenizer, weights_dir = _open_cache(cache_dir, threads, dtype)
+    model = read_weights(weights_dir, dtype)
     if quantize:
         with warnings.catch_warnings():
             # torch.ao's eager quantisation still works in this torch; its successor is torchao.
@@ -517,9 +506,32 @@ def _load(
             model.model.layers = quantize_dynamic(  # type: ignore[no-untyped-call]
                 model.model.layers, {torch.nn.Linear}, dtype=torch.qint8
             )
-    name = f"SmolLM2-135M-Instruct ({'int8' if quantize else dtype})"
-    logger.info("loaded %s from %s", name, directory)
+    name = _model_name("int8" if quantize else dtype)
+    logger.info("loaded %s from %s", name, weights_dir)
     return TransformersModel(model, tokenizer, name=name)
+
+
+def _check_load_arguments(threads: int, dtype: str) -> None:
+    if dtype not in ("bfloat16", "float32"):
+        raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+    if threads < 1:
+        raise ModelError(f"threads must be at least 1, got {threads}")
+
+
+def _open_cache(
+    cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Dtype
+) -> tuple[Any, Path]:
+    """What every load starts with: torch's threads set, the weights converted (once), the
+    tokenizer, and the folder of the weights in `dtype`."""
+    import torch
+
+    torch.set_num_threads(threads)
+    converted = ensure_converted(cache_dir)
+    return read_tokenizer(converted), weights_dir_for(converted, dtype)
+
+
+def _model_name(precision: str) -> str:
+    return f"SmolLM2-135M-Instruct ({precision})"
 
 
 def _within_budget(ids: list[int]) -> list[int]:

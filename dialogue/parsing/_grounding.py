@@ -48,7 +48,7 @@ def ground(answer: str, asked: Asked, context: ParseContext) -> Grounding:
     """Pure, deterministic reading of `answer`: a distribution over every candidate."""
     tokens = normalise(answer)
     flags = _unreadable_flags(answer, tokens)
-    if _involved(tokens) or (isinstance(asked, AskConfirm) and _double_no(tokens)):
+    if _involved(tokens):
         flags.append("involved")
     if isinstance(asked, AskFeatures):
         return _ground_features(tokens, flags, asked, context)
@@ -120,12 +120,13 @@ def _involved(tokens: Sequence[str]) -> bool:
     return negations >= 2 or any(f" {p} " in text for p in _TAKEN_BACK)
 
 
-def _double_no(tokens: Sequence[str]) -> bool:
+def _double_no(tokens: Sequence[str], hits: Sequence[_Hit]) -> bool:
     """Whether a yes/no answer says "no" twice over ("I wouldn't say that's wrong", "it's not
-    incorrect"): two phrases read as "no", or as "unsure" through a negation ("can't say"), which
-    together most often mean yes. Grounding adds them up as a strong no."""
+    incorrect"), from its confirm-table `hits`: two phrases read as "no", or as "unsure" through
+    a negation ("can't say"), which together most often mean yes. Grounding adds them up as a
+    strong no, so such an answer is involved too."""
     negatives = 0
-    for hit in _confirm_table().match(tokens):
+    for hit in hits:
         words = set(tokens[hit.start : hit.end])
         if hit.tag == "no" or (hit.tag == "unsure" and words & {"not", "no"}):
             negatives += 1
@@ -334,6 +335,7 @@ def _ground_confirm(
     tokens: list[str], flags: list[str], asked: AskConfirm, context: ParseContext
 ) -> Grounding:
     hits = _confirm_table().match(tokens)
+    double_no = _double_no(tokens, hits)
     resets = [h.start for h in hits if h.tag == "reset"]
     if resets:
         last = max(resets)
@@ -370,6 +372,8 @@ def _ground_confirm(
                 score["no"] += 1.0
     evidence = sum(score.values())
     local_flags = list(flags)
+    if double_no and "involved" not in local_flags:
+        local_flags.append("involved")
     logits = {label: 2.5 * s for label, s in score.items()}
     if evidence == 0:
         unclear_logit = 2.0

@@ -39,7 +39,7 @@ from typing import Any, cast
 import numpy as np
 
 from dialogue.parsing._asked import Kind
-from dialogue.parsing._calibration import route_of
+from dialogue.parsing._calibration import Calibration, route_of
 from dialogue.parsing._grounding import Grounding
 from dialogue.parsing._model_parser import asks_model
 from dialogue.parsing.training.fit import (
@@ -112,12 +112,29 @@ def fit_setting(answers: list[DevAnswer], setting: Setting, steps: int) -> Fitte
     return fitted
 
 
-def gated_accuracy(answers: list[DevAnswer], setting: Setting, fitted: Fitted) -> float:
-    """The share of dev answers read right: combined where the setting consults the model."""
+def calibration_of(fitted: Fitted, setting: Setting) -> Calibration:
+    """The calibration a setting's fit stands for: what the service would load."""
+    routes = tuple(
+        (route, cast(Kind, kind), w) for (route, kind), w in sorted(fitted.items()) if route
+    )
+    return Calibration(
+        fitted[("", "features")],
+        fitted[("", "confirm")],
+        fitted[("", "location")],
+        setting.gate,
+        (),
+        setting.involved,
+        routes,
+    )
+
+
+def gated_accuracy(answers: list[DevAnswer], calibration: Calibration) -> float:
+    """The share of dev answers read right as `ModelParser` reads them with `calibration`: by
+    grounding alone, or combined with the coefficients `Calibration.for_answer` picks."""
     right = 0
     for a in answers:
-        if a.fit is not None and a.consults_model(setting.gate, setting.involved):
-            w = fitted.get((a.route, a.fit.kind), fitted[("", a.fit.kind)])
+        if a.fit is not None and a.consults_model(calibration.gate, calibration.involved):
+            w = calibration.for_answer(a.fit.kind, a.grounding.flags)
             scores = np.array(a.fit.design) @ np.array(w)
         else:
             scores = np.array(a.grounding.log_probs)
@@ -131,7 +148,8 @@ def cross_validated(answers: list[DevAnswer], setting: Setting, steps: int) -> f
     halves = (answers[0::2], answers[1::2])
     right = 0.0
     for train, test in (halves, halves[::-1]):
-        right += gated_accuracy(test, setting, fit_setting(train, setting, steps)) * len(test)
+        fitted = fit_setting(train, setting, steps)
+        right += gated_accuracy(test, calibration_of(fitted, setting)) * len(test)
     return right / max(len(answers), 1)
 
 
@@ -196,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     assert best is not None
     setting = best[1]
     fitted = fit_setting(answers, setting, args.steps)
+    calibration = calibration_of(fitted, setting)
     rows: dict[str, list[FitRow]] = {"features": [], "confirm": [], "location": []}
     for answer in answers:
         if answer.fit is not None and answer.consults_model(setting.gate, setting.involved):
@@ -213,13 +232,12 @@ def main(argv: list[str] | None = None) -> int:
         "gate_sweep": json.dumps(sweep),
         "sweep_score": "two-fold cross-validated accuracy on the dev answers",
         "chosen": setting.label,
-        "dev_accuracy_refit": str(round(gated_accuracy(answers, setting, fitted), 4)),
+        "dev_accuracy_refit": str(round(gated_accuracy(answers, calibration), 4)),
     }
-    routes = tuple(
-        (route, cast(Kind, kind), w) for (route, kind), w in sorted(fitted.items()) if route
+    base = {kind: calibration.for_kind(kind) for kind in ("features", "confirm", "location")}
+    write_calibration(
+        base, rows, setting.gate, provenance, args.out, setting.involved, calibration.routes
     )
-    base = {kind: fitted[("", kind)] for kind in ("features", "confirm", "location")}
-    write_calibration(base, rows, setting.gate, provenance, args.out, setting.involved, routes)
     counts = {k: len(v) for k, v in rows.items()}
     print(f"chose {setting.label}, fit on {json.dumps(counts)}: {fitted}; written to {args.out}")
     return 0
