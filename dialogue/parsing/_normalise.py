@@ -97,10 +97,13 @@ def _close(token: str, word: str) -> bool:
     return SequenceMatcher(None, token, word).ratio() >= 0.75
 
 
-def _variants(word: str) -> set[str]:
-    out = {word, word + "s", word + "es", word + "ish"}
+def _variants(word: str) -> tuple[str, ...]:
+    """The word and its plural and "-ish" forms, in a fixed order: phrase tables add them in
+    this order, and the typo correction breaks ties by the order words were added, so a set
+    here (ordered by the process's string hashing) made grounding differ between processes."""
+    out = [word, word + "s", word + "es", word + "ish"]
     if word.endswith("y"):
-        out.add(word[:-1] + "ies")
+        out.append(word[:-1] + "ies")
     if word.endswith("s") and len(word) > 3:
-        out.add(word[:-1])
-    return out
+        out.append(word[:-1])
+    return tuple(dict.fromkeys(out))

@@ -271,7 +271,7 @@ def _location_table(asked: AskLocation) -> tuple[_Table, dict[str, dict[str, flo
         for w in words:
             table.add(w, ("loc", concept, 1.0), fuzzy=True)
     for concepts in label_concepts.values():
-        for c in concepts:
+        for c in sorted(concepts):  # a fixed order (see `_variants`)
             if c not in _LEX.spatial_synonyms:
                 for variant in _variants(c):
                     table.add((variant,), ("loc", c, 1.0), fuzzy=True)

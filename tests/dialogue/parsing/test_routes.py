@@ -201,3 +201,34 @@ def test_an_answer_without_evidence_takes_the_no_evidence_route() -> None:
     g = ground("it could shatter into bits", AskFeatures(("fizziness", "sugar_level")), DRINK)
     assert "no-evidence" in g.flags and "unfamiliar" in g.flags
     assert route_of(g.flags) == "no-evidence"
+
+
+def test_grounding_is_the_same_in_every_process() -> None:
+    """Typo correction breaks ties by the order a table's words were added; that order must not
+    follow the process's string hashing (PYTHONHASHSEED), as it once did."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "from dialogue.parsing import ground, AskLocation, AskFeatures, ParseContext\n"
+        "places = AskLocation((('whites', 'whites basket'), ('darks', 'darks basket'),"
+        " ('colours', 'colours basket'), ('delicates', 'delicates bag')))\n"
+        "towel = ParseContext('pink towel', (('colour', 'pink'), ('fabric', 'polyester')),"
+        " (('colour', ('pink', 'white')), ('fabric', ('polyester', 'wool'))))\n"
+        "for text in ('darsk basket', 'the delicate bg', 'whits'):\n"
+        "    print(ground(text, places, towel).log_probs)\n"
+        "for text in ('the fabrik', 'pinkish colur'):\n"
+        "    print(ground(text, AskFeatures(('colour', 'fabric')), towel).log_probs)\n"
+    )
+    outputs = {
+        subprocess.run(
+            [sys.executable, "-c", script],
+            env={**os.environ, "PYTHONHASHSEED": str(seed)},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        for seed in range(4)
+    }
+    assert len(outputs) == 1, outputs
