@@ -16,6 +16,7 @@ from dialogue.phrasing._templates import (
     _items_phrase,
     _location_label,
     feature_display,
+    possessive,
     template_text,
 )
 from dialogue.phrasing._validation import Failure, validate
@@ -201,7 +202,7 @@ def choose(
 
 
 def _candidate(generation: Generation, question: Question, domain: Domain) -> Candidate:
-    text = _clean(generation)
+    text = _mend_possessive(_clean(generation), question)
     if generation.stopped in ("max_tokens", "time") and not text.endswith("?"):
         # Cut off mid-sentence: its other failures would only restate that.
         failures: tuple[Failure, ...] = (
@@ -210,6 +211,15 @@ def _candidate(generation: Generation, question: Question, domain: Domain) -> Ca
     else:
         failures = validate(text, question, domain)
     return Candidate(text, generation.log_prob, generation.n_tokens, generation.stopped, failures)
+
+
+def _mend_possessive(text: str, question: Question) -> str:
+    """The model, like its training frames once did, puts the possessive on the whole name ("the
+    bottle of antibiotics's strength"); English puts it on the head noun ("the bottle's")."""
+    name = getattr(question, "object", "")
+    if " of " not in name:
+        return text
+    return re.sub(re.escape(name) + r"'s(?![a-z])", possessive(name), text, flags=re.IGNORECASE)
 
 
 _QUOTES = "\"'`\u201c\u201d\u2018\u2019"

@@ -79,6 +79,14 @@ def feature_display(feature: str) -> str:
     return FEATURE_DISPLAY.get(feature, feature.replace("_", " "))
 
 
+def possessive(name: str) -> str:
+    """The owner form of an object's name: "mug's", "socks'", and for "bottle of antibiotics"
+    "bottle's", on the head noun, never "bottle of antibiotics's"."""
+    words = name.split()
+    owner = " ".join(words[: words.index("of")]) if "of" in words[1:] else name
+    return f"{owner}'" if _plural_name(owner) else f"{owner}'s"
+
+
 def _plural_name(name: str) -> bool:
     """Whether an object's name is plural ('black denim trousers', not 'small can of beans')."""
     words = name.lower().split()

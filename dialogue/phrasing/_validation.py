@@ -40,6 +40,7 @@ Rule = Literal[
     "negated",
     "agreement",
     "verb_missing",
+    "possessive",
 ]
 
 MAX_WORDS = 25
@@ -135,6 +136,9 @@ def _content_failures(text: str, question: Question, domain: Domain) -> Iterable
         names += list(question.covers)
     if not isinstance(question, HypothesisQuestion) and not _names_object(text, question.object):
         yield Failure("object_missing", question.object)
+    # "the bottle of antibiotics's strength": an "X of Y" name takes its possessive on X.
+    if " of " in question.object and f"{question.object.lower()}'s" in text:
+        yield Failure("possessive", f"{question.object}'s")
     masked = _mask(text, sorted(names, key=len, reverse=True))
     if not isinstance(question, FeatureQuestion) and not _PLACEMENT_VERB.search(masked):
         yield Failure("verb_missing", "says nothing about putting it somewhere")

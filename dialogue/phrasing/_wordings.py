@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from dialogue.phrasing._places import place_phrase, spoken_list, target_phrase
-from dialogue.phrasing._templates import _items_phrase, _plural_name, feature_display
+from dialogue.phrasing._templates import _items_phrase, _plural_name, feature_display, possessive
 from inference.domain import Domain
 from inference.evidence import (
     FeatureQuestion,
@@ -34,7 +34,7 @@ class _Words:
         can_shorten = len(words) > 1 and "of" not in words
         short = words[-1] if can_shorten and rng is not None and rng.random() < 0.3 else name
         self.obj = short
-        self.poss = f"{short}'" if plural else f"{short}'s"
+        self.poss = possessive(short)
         self.its = "their" if plural else "its"
         self.it_goes = "they go" if plural else "it goes"
         self.goes = "go" if plural else "goes"

@@ -213,6 +213,37 @@ def test_no_answer_is_shared_between_files() -> None:
             owner[answer] = filename
 
 
+# Everyday words of the other languages answers come in (Spanish, French, German, Dutch) that are
+# not English words: an answer made mostly of them is not in English.
+NOT_ENGLISH_WORDS = frozenset(
+    "es el los las del lo que una est c'est les du des avec et oui pas je ne der das und ist "
+    "nicht weiß ich ja nein oben unten rechts links abajo arriba derecha izquierda puerta sí "
+    "klopt ça dépend sais la le de en".split()
+)
+
+
+def _looks_not_english(answer: str) -> bool:
+    words = re.findall(r"[^\W\d_]+(?:'[^\W\d_]+)?", answer.casefold())
+    return bool(words) and 2 * sum(w in NOT_ENGLISH_WORDS for w in words) >= len(words)
+
+
+def test_answers_not_in_english_are_unclear_in_every_set() -> None:
+    """The README's rule, one for every set: a non-English answer is unclear whatever it says,
+    and a case tagged non-english is labelled so (seven, then sixteen, adversarial cases were
+    once labelled by their content)."""
+    flagged = 0
+    for filename in FILES:
+        for case in load_cases(filename):
+            foreign = _looks_not_english(case["answer"])
+            flagged += foreign
+            if foreign or case.get("category") == "non-english":
+                assert case["expected"] == {"unclear": True}, _where(filename, case)
+            if foreign and filename != "hostile.jsonl":
+                assert case.get("category") == "non-english", _where(filename, case)
+    assert flagged >= 20, f"the word list flags only {flagged} answers"
+    assert not _looks_not_english("the colour, not the size")
+
+
 def test_hostile_cases_all_expect_unclear() -> None:
     cases = load_cases("hostile.jsonl")
     assert all(case["expected"] == {"unclear": True} for case in cases)

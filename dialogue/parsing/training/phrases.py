@@ -96,6 +96,22 @@ COMPLEMENT = (
     "everything other than {x}",
     "all of it, just not {x}",
     "everything, but not {x}",
+    "everything save {x}",
+    "the rest, not {x}",
+    "the others, not {x}",
+    "all the others apart from {x}",
+)
+
+# A complement that counts what is left: only said when it leaves exactly that many.
+COMPLEMENT_ONE = (
+    "whichever one isn't {x}",
+    "just the remaining one, not {x}",
+    "{x} no, the other yes",
+)
+COMPLEMENT_TWO = (
+    "the remaining two, not {x}",
+    "both of the others, not {x}",
+    "{x} is out, the other two are in",
 )
 
 NEGATION = (
@@ -131,6 +147,74 @@ DISMISS = (
     "{a} crossed my mind, but {b} is the reason",
     "sure, {a}, but mostly {b}... no, only {b}",
     "people assume {a}; for me it's {b}",
+    "{a}, yes, but that's beside the point. {b}",
+    "ok, {a}, but that doesn't come into it. {b} does",
+    "{a} isn't the point, {b} is",
+    "don't worry about {a}; {b}",
+    "{a} played no part, {b} did",
+    "{a}? doesn't matter. what matters is {b}",
+    "I'd have guessed {a} too, but it turns out it's {b}",
+    "{a} might look like the reason, but really {b}",
+    "leave {a} out of it, it's {b}",
+    "ignore {a}, {b} is why",
+    "at first I'd have said {a}, but thinking about it, {b}",
+    "I see why you'd think {a}. it's {b} though",
+    "{a} is true but irrelevant; {b}",
+    "never mind {a}, the reason is {b}",
+    "{a} has no bearing on it. {b} has",
+    "granted, {a}. still, the reason is {b}",
+)
+
+# Each feature asked and answered in turn, as some people think aloud: the yes ones count.
+ASK_YOURSELF = (
+    "{x}? {yn}.",
+    "{x}? {yn},",
+    "{x}. {yn}.",
+    "{x} - {yn};",
+    "was it {x}? {yn}.",
+)
+ASK_YES = ("yes", "yep", "that one", "yes!", "bingo", "yes, that")
+ASK_NO = ("no", "nah", "nope", "not that", "no, not really")
+ASK_NONE_TAIL = (
+    "so none of them, really.",
+    "nothing in it.",
+    "it was random.",
+    "none of it, really.",
+)
+
+# Another object explains a feature that does not matter for this one.
+CONTRAST = (
+    "the {noun} next to it is there for {a}, this one for {b}",
+    "for the {noun} it was {a}; for this one it's {b}",
+    "with other {noun}s I'd look at {a}; with this one, {b}",
+    "{a} decides it for the {noun}, not here. here it's {b}",
+    "the last {noun} was {a}. this time, {b}",
+)
+
+# Said one way, then another, then settled: the last one counts ({c} may repeat {a}).
+SELF_CORRECT_TWICE = (
+    "{a}, no, {b}, no... {c}",
+    "{a} - no, {b} - hmm, no, {c}",
+    "{a}, or {b}? no, {c}, final answer",
+    "{a}. no wait, {b}. ugh, no, {c}",
+    "{a}, well, not {a}, {b}, no, ok, {c} after all",
+    "let me see, {a}? {b}? no, {c}",
+)
+
+# A feature said to count by denying that it did not.
+FEATURE_DOUBLE = (
+    "I wouldn't say {a} didn't matter",
+    "it's not that {a} was irrelevant",
+    "I can't pretend {a} didn't come into it",
+    "{a} wasn't unimportant",
+    "I couldn't claim {a} was no part of it",
+    "{a} was hardly irrelevant",
+    "it would be wrong to say {a} didn't count",
+    "I won't pretend {a} played no part",
+    "{a} had plenty to do with it, I'll admit",
+    "{a} was part of it, I can't deny",
+    "I'd never claim {a} was beside the point",
+    "it's not as if {a} didn't matter",
 )
 
 MENTION_FRAMES = (
@@ -160,6 +244,12 @@ HEDGES = (
     "{x}, I reckon",
     "likely {x}",
     "{x}?",
+    "{x}, but don't hold me to it",
+    "{x} if I had to guess",
+    "{x}, not a hundred percent sure though",
+    "pretty sure {x}, anyway",
+    "probably {x}, though I could be wrong",
+    "{x}, more or less",
 )
 
 CHATTY = (
@@ -180,6 +270,9 @@ RAMBLE = (
     "we moved house last year and everything got mixed up, anyway, {x}",
     "ugh, I've had a long day. what was it... {x}",
     "you know how it is, things pile up and you stop noticing, but {x}",
+    "my sister asked me the same thing last week and we argued for ages, and in the end it's {x}",
+    "there's a whole system in this house that nobody gets but me, and what counts here is {x}",
+    "I'll be honest, I never really thought about it until you asked, but now that I do, {x}",
 )
 
 CONFIRM_TEXTS = (
@@ -235,6 +328,13 @@ YES_DOUBLE = (
     "nothing wrong with that",
     "it's not not true",
     "I don't disagree",
+    "I'm not going to say no",
+    "there's no reason to say no",
+    "it isn't that it doesn't belong there",
+    "I wouldn't go so far as to call it wrong",
+    "not that I'd object",
+    "I've no reason to object",
+    "well, it's hardly wrong",
 )
 
 NO_PLAIN = (

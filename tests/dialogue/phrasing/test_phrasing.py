@@ -29,6 +29,7 @@ from dialogue.phrasing import (
     template_text,
     validate,
 )
+from dialogue.phrasing._templates import possessive
 from inference.domain import Domain, load_domain
 from inference.evidence import (
     FeatureQuestion,
@@ -595,6 +596,18 @@ def test_hypothesis_question_rules(
         ),
         (
             "pantry",
+            FeatureQuestion("small can of beans", ("size", "packaging")),
+            "Was it the small can of beans's size or packaging that decided where it goes?",
+            {"possessive"},
+        ),
+        (
+            "pantry",
+            FeatureQuestion("small can of beans", ("size", "packaging")),
+            "Was it the small can's size or packaging that decided where it goes?",
+            set(),
+        ),
+        (
+            "pantry",
             StateQuestion("small can of beans", "door"),
             "Did I put the beans on the door rack or the top shelf?",
             {"location_extra"},
@@ -853,6 +866,18 @@ def test_stop_mark_is_put_back_and_quotes_and_case_cleaned(dishwasher: Domain) -
     )
     assert result.path == "model"
     assert result.text == "Where would you like the yellow glass cup?"
+
+
+def test_a_possessive_on_a_whole_x_of_y_name_is_moved_to_its_head_noun() -> None:
+    pantry = load_domain("pantry")
+    question = FeatureQuestion("small can of beans", ("size", "packaging"))
+    result, _ = phrase_scripted(
+        question, pantry, ["Was it the small can of beans's size or packaging that mattered?"]
+    )
+    assert result.path == "model", result.reason
+    assert result.text == "Was it the small can's size or packaging that mattered?"
+    plural = FeatureQuestion("bags of rice", ("size",))
+    assert possessive(plural.object) == "bags'" and possessive("mug") == "mug's"
 
 
 class ScoredStub:

@@ -61,6 +61,22 @@ def test_wordings_name_the_object_and_exactly_its_features() -> None:
     assert all("in the whites basket" in t for t in state), state
 
 
+def test_an_x_of_y_object_takes_its_possessive_on_the_head_noun() -> None:
+    domain = load_domain("pantry")
+    obj = next(o.name for o in domain.objects if " of " in o.name)
+    head = obj.split(" of ")[0]
+    for question in (
+        FeatureQuestion(obj, ("size",)),
+        FeatureQuestion(obj, tuple(domain.feature_names)),
+    ):
+        texts = wordings(question, domain, np.random.default_rng(1))
+        owned = [t for t in texts if "'s " in t]
+        assert owned, texts
+        for text in owned:
+            assert f"{head}'s " in text and f"{obj}'s" not in text, text
+            assert not validate(text, question, domain), text
+
+
 def test_an_underscored_feature_is_said_with_spaces() -> None:
     from dialogue.phrasing import template_text
     from inference.domain import parse_domain

@@ -169,8 +169,8 @@ def test_one_message_is_read_by_the_model_at_most_once():
     turns.chat(new_session(), "I reckon that works", language)
     assert sum(isinstance(c, ClassifyCall) for c in model.calls) == 1
     model.calls.clear()
-    # A calibration whose gate lets grounding's sure readings stand (the shipped one reads every
-    # answer with the model): grounding is sure of "yes", so no model call at all.
+    # A calibration whose gate lets grounding's sure readings stand: grounding is sure of "yes",
+    # so no model call at all.
     gated = Language(
         model, phrase_with_model=False, parser=ModelParser(model, Calibration(gate=0.8))
     )

@@ -58,8 +58,8 @@ def test_with_time_left_the_model_reads_and_its_time_is_learnt():
     language = Language(model, turn_budget_s=5.0)
     reading = language.read(UNSURE, ASKED, CONTEXT)
     assert reading.by == "model" and model.entered.is_set()
-    # With a calibration whose gate lets grounding's sure readings stand (the shipped one reads
-    # every answer with the model), "yes" is grounding's alone, and the log says why.
+    # With a calibration whose gate lets grounding's sure readings stand, "yes" is grounding's
+    # alone, and the log says why.
     gated = Language(model, turn_budget_s=5.0, parser=ModelParser(model, Calibration(gate=0.8)))
     assert gated.read("yes", ASKED, CONTEXT).reason == "grounding was sure"
 
@@ -88,7 +88,10 @@ def held(language: Language, model: HeldModel, work: Any) -> Any:
 
 def test_a_chat_turn_words_its_question_by_template_when_the_model_is_held():
     model = HeldModel()
-    language = Language(model, turn_budget_s=0.9)
+    # A calibration that has the model read every answer grounding is not certain of, so the
+    # place answer waits on the busy model (the shipped gate lets grounding decide it alone).
+    reads_all = ModelParser(model, Calibration(gate=1.0))
+    language = Language(model, turn_budget_s=0.9, parser=reads_all)
     session = new_session(policy="always")
     turn = held(language, model, lambda: turns.chat(session, "the top rack, right", language))
     by_type = {e.type: e.payload for e in turn.events}

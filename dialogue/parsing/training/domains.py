@@ -1,0 +1,213 @@
+"""The made-up domains of the fine-tuning corpus: attribute concepts (`concepts.txt`, name |
+paraphrases | values) and location layouts (racks, shelves, drawers, bins... with top/bottom,
+left/right, ordinal and colour words, and household places known by what is kept there).
+
+A share of the concepts (`is_dev_concept`) is held out of training for the dev score.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CONCEPTS_FILE = Path(__file__).with_name("concepts.txt")
+DEV_SHARE = 7  # one concept in 7 is held out for the dev score
+
+
+@dataclass(frozen=True, slots=True)
+class Concept:
+    name: str
+    paraphrases: tuple[str, ...]
+    values: tuple[str, ...]
+
+
+@cache
+def concepts() -> tuple[Concept, ...]:
+    out = []
+    for line in CONCEPTS_FILE.read_text(encoding="utf-8").splitlines():
+        if not line.strip() or line.startswith("#"):
+            continue
+        name, paras, values = (part.strip() for part in line.split("|"))
+        out.append(
+            Concept(
+                name,
+                tuple(p.strip() for p in paras.split(";") if p.strip()),
+                tuple(v.strip() for v in values.split(",") if v.strip()),
+            )
+        )
+    return tuple(out)
+
+
+def is_dev_concept(name: str) -> bool:
+    """Whether a concept is held out of training (a fixed share, by hash of its name)."""
+    return int(hashlib.sha256(name.encode()).hexdigest(), 16) % DEV_SHARE == 0
+
+
+def pick(rng: np.random.Generator, items: Sequence[Any]) -> Any:
+    return items[int(rng.integers(len(items)))]
+
+
+@dataclass(frozen=True, slots=True)
+class SynthDomain:
+    features: tuple[tuple[Concept, tuple[str, ...]], ...]  # concept, the domain's value list
+    locations: tuple[tuple[str, str, tuple[str, ...]], ...]  # id, label, paraphrases
+
+
+ORDINALS = ("first", "second", "third", "fourth", "fifth")
+
+
+def _layout(rng: np.random.Generator) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
+    family = int(rng.integers(4))
+    if family == 0:  # a vertical stack
+        thing = pick(rng, ("rack", "shelf", "drawer", "tier", "level", "compartment", "cupboard"))
+        n = int(rng.integers(2, 5))
+        out = []
+        paras: tuple[str, ...]
+        for i in range(n):
+            if i == 0:
+                word, paras = (
+                    "top",
+                    (
+                        "the highest one",
+                        "up top",
+                        "the one at the top",
+                        f"the upper {thing}",
+                        "the top one",
+                    ),
+                )
+            elif i == n - 1:
+                word, paras = (
+                    "bottom",
+                    (
+                        "the lowest one",
+                        "the one nearest the floor",
+                        "down at the bottom",
+                        f"the lower {thing}",
+                        "the bottom one",
+                    ),
+                )
+            elif n == 3:
+                word, paras = (
+                    "middle",
+                    (
+                        "the one in the middle",
+                        "the middle one",
+                        f"the centre {thing}",
+                        "halfway up",
+                    ),
+                )
+            else:
+                word, paras = (
+                    ORDINALS[i],
+                    (
+                        f"the {ORDINALS[i]} one",
+                        f"{thing} {i + 1}",
+                        f"the {ORDINALS[i]} {thing} down",
+                    ),
+                )
+            out.append((f"L{i + 1}", f"{word} {thing}", paras))
+        return tuple(out)
+    if family == 1:  # side by side
+        thing = pick(rng, ("drawer", "bin", "basket", "cupboard", "box", "hook", "side"))
+        sides = [
+            ("left", ("the left one", "on the left", "the left-hand one")),
+            ("right", ("the right one", "on the right", "the right-hand one")),
+        ]
+        if rng.random() < 0.5:
+            sides.insert(1, ("centre", ("the middle one", "the one in the centre", "in between")))
+        return tuple((f"L{i + 1}", f"{w} {thing}", p) for i, (w, p) in enumerate(sides))
+    if family == 2:  # colour-coded
+        thing = pick(rng, ("bin", "basket", "box", "crate", "tub", "bag"))
+        colours = list(
+            rng.choice(
+                ["red", "blue", "green", "yellow", "grey", "white"],
+                size=int(rng.integers(2, 5)),
+                replace=False,
+            )
+        )
+        return tuple(
+            (f"L{i + 1}", f"{c} {thing}", (f"the {c} one", f"in the {c}", f"{c}"))
+            for i, c in enumerate(colours)
+        )
+    places = [
+        ("garage shelf", ("out in the garage", "the one in the garage")),
+        ("kitchen drawer", ("in the kitchen", "the drawer in the kitchen")),
+        ("hall cupboard", ("the cupboard in the hall", "by the front door")),
+        ("spare room", ("the spare room", "where the guests sleep")),
+        ("sink cupboard", ("under the sink", "next to the sink")),
+        ("top of the wardrobe", ("on the wardrobe", "up on the wardrobe")),
+        ("desk drawer", ("in the desk", "the drawer of the desk")),
+        ("loft", ("up in the attic", "the attic")),
+        ("back porch", ("out the back", "on the porch")),
+        ("spares box", ("where the spare ones are kept", "with the spares")),
+    ]
+    chosen = rng.choice(len(places), size=int(rng.integers(2, 5)), replace=False)
+    return tuple((f"L{i + 1}", places[j][0], places[j][1]) for i, j in enumerate(chosen))
+
+
+def make_domain(rng: np.random.Generator, pool: Sequence[Concept]) -> SynthDomain:
+    n = int(pick(rng, (2, 3, 3, 3, 4, 4, 5)))
+    chosen = rng.choice(len(pool), size=min(n, len(pool)), replace=False)
+    feats = []
+    for j in chosen:
+        c = pool[int(j)]
+        k = int(rng.integers(2, len(c.values) + 1)) if len(c.values) > 2 else 2
+        values = tuple(str(v) for v in rng.choice(list(c.values), size=k, replace=False))
+        feats.append((c, values))
+    return SynthDomain(tuple(feats), _layout(rng))
+
+
+# Places in a home known by what is kept there or what is next to them: reading "with the
+# towels" as the linen cupboard takes knowing what a linen cupboard holds, not matching words.
+HOUSEHOLD_PLACES = (
+    (
+        "linen cupboard",
+        ("with the towels and sheets", "where the bedding lives", "the airing cupboard"),
+    ),
+    ("bread bin", ("where the loaf goes", "with the rolls and bagels", "the bin for bread")),
+    ("fruit bowl", ("with the apples and bananas", "in the bowl on the counter", "with the fruit")),
+    ("shoe rack", ("with the trainers", "where the boots go", "by the shoes")),
+    ("freezer", ("where the ice cream is", "in with the frozen peas", "the coldest place")),
+    ("wine rack", ("with the bottles of red", "where the wine goes", "the rack for bottles")),
+    ("bookshelf", ("with the novels", "next to the books", "on the shelf with the paperbacks")),
+    ("toy box", ("with the kids' toys", "where the lego goes", "in the toy chest")),
+    ("garden shed", ("out with the spades and rakes", "down the garden", "in the shed")),
+    ("bathroom cabinet", ("next to the toothbrushes", "above the basin", "with the toothpaste")),
+    (
+        "bedside table",
+        ("on the nightstand", "at the bedside", "the little table next to the pillows"),
+    ),
+    (
+        "cutlery drawer",
+        ("with the knives and forks", "where the spoons are", "the drawer of cutlery"),
+    ),
+    (
+        "coat hooks",
+        ("with the jackets by the door", "where the coats hang", "on a peg in the hall"),
+    ),
+    (
+        "recycling box",
+        ("with the empty tins and cans", "where the cardboard goes", "for recycling"),
+    ),
+    ("spice rack", ("with the cumin and paprika", "where the herbs are", "by the pepper")),
+    ("desk tray", ("with the pens and paper", "in the in-tray", "on my desk")),
+    ("car boot", ("in the back of the car", "where the spare tyre is", "out in the car")),
+    (
+        "under the stairs",
+        ("in the cupboard below the stairs", "beneath the staircase", "the cubby under the steps"),
+    ),
+)
+
+
+def household_places(rng: np.random.Generator) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
+    """A layout of two to five household places, each with the paraphrases people use for it."""
+    chosen = rng.choice(len(HOUSEHOLD_PLACES), size=int(rng.integers(2, 6)), replace=False)
+    return tuple(
+        (f"L{i + 1}", HOUSEHOLD_PLACES[j][0], HOUSEHOLD_PLACES[j][1]) for i, j in enumerate(chosen)
+    )
