@@ -114,13 +114,11 @@ def feature_answer(
     if r < 0.23 and n >= 2:
         return _complement(rng, names, m)
     if r < 0.32 and n >= 2:
-        a, b = (int(i) for i in rng.choice(n, size=2, replace=False))
-        text = str(pick(rng, NEGATION)).format(a=m(a), b=m(b))
-        return text, {"features": [names[b]]}, "negation"
+        return _one_over_another(rng, NEGATION, names, m, "negation")
     if r < 0.39 and n >= 2:
         return _self_correction(rng, names, m)
     if r < 0.48 and n >= 2:
-        return _dismissal(rng, feats, obj, names, m)
+        return _dismissal(rng, feats, obj, m)
     if r < 0.54:
         a = int(rng.integers(n))
         text = str(pick(rng, FEATURE_DOUBLE)).format(a=m(a))
@@ -128,9 +126,7 @@ def feature_answer(
     if r < 0.58:
         return _asked_in_turn(rng, names, m)
     if r < 0.61 and n >= 2:
-        a, b = (int(i) for i in rng.choice(n, size=2, replace=False))
-        text = str(pick(rng, CONTRAST)).format(a=m(a), b=m(b), noun=pick(rng, NOUNS))
-        return text, {"features": [names[b]]}, "contrast"
+        return _one_over_another(rng, CONTRAST, names, m, "contrast")
     if r < 0.69:
         text, expected, _ = _unclear(rng, dom, features=True)
         return text, expected, "unclear"
@@ -155,6 +151,18 @@ def feature_answer(
 
 
 Mention = Callable[[int], str]
+
+
+def _one_over_another(
+    rng: np.random.Generator, frames: Sequence[str], names: Sequence[str], m: Mention, style: str
+) -> tuple[str, dict[str, Any], str]:
+    """A frame that sets feature {a} aside for feature {b} (and may name another {noun}): only
+    {b} counts."""
+    a, b = (int(i) for i in rng.choice(len(names), size=2, replace=False))
+    frame = str(pick(rng, frames))
+    said_a, said_b = m(a), m(b)
+    noun = pick(rng, NOUNS) if "{noun}" in frame else ""
+    return frame.format(a=said_a, b=said_b, noun=noun), {"features": [names[b]]}, style
 
 
 def _complement(
@@ -195,11 +203,11 @@ def _dismissal(
     rng: np.random.Generator,
     feats: Sequence[tuple[Concept, tuple[str, ...]]],
     obj: dict[str, str],
-    names: Sequence[str],
     m: Mention,
 ) -> tuple[str, dict[str, Any], str]:
     """A feature named, often by the object's own value ("it's red, sure"), only to be rejected;
     the reason follows: one feature, or two."""
+    names = [c.name for c, _ in feats]
     n = len(names)
     order = [int(i) for i in rng.permutation(n)]
     a, kept = order[0], order[1:2]

@@ -147,7 +147,14 @@ def _layout(rng: np.random.Generator) -> tuple[tuple[str, str, tuple[str, ...]],
         ("back porch", ("out the back", "on the porch")),
         ("spares box", ("where the spare ones are kept", "with the spares")),
     ]
-    chosen = rng.choice(len(places), size=int(rng.integers(2, 5)), replace=False)
+    return _some_places(rng, places, most=4)
+
+
+def _some_places(
+    rng: np.random.Generator, places: Sequence[tuple[str, tuple[str, ...]]], most: int
+) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
+    """Two to `most` of `places` (label, paraphrases), drawn without repeats, as L1, L2..."""
+    chosen = rng.choice(len(places), size=int(rng.integers(2, most + 1)), replace=False)
     return tuple((f"L{i + 1}", places[j][0], places[j][1]) for i, j in enumerate(chosen))
 
 
@@ -207,7 +214,4 @@ HOUSEHOLD_PLACES = (
 
 def household_places(rng: np.random.Generator) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
     """A layout of two to five household places, each with the paraphrases people use for it."""
-    chosen = rng.choice(len(HOUSEHOLD_PLACES), size=int(rng.integers(2, 6)), replace=False)
-    return tuple(
-        (f"L{i + 1}", HOUSEHOLD_PLACES[j][0], HOUSEHOLD_PLACES[j][1]) for i, j in enumerate(chosen)
-    )
+    return _some_places(rng, HOUSEHOLD_PLACES, most=5)
