@@ -92,7 +92,11 @@ def _serve(args: argparse.Namespace) -> int:
         # Started before the service's own imports, so that the model loads beside them.
         from dialogue.model.process import ModelProcess
 
-        started = ModelProcess(threads=settings.model_threads, factory=settings.model_factory)
+        started = ModelProcess(
+            threads=settings.model_threads,
+            dtype=settings.model_dtype,
+            factory=settings.model_factory,
+        )
     try:
         import functools
 
@@ -137,6 +141,7 @@ def _serve_workers(settings: Any, overrides: dict[str, Any], log_level: str) -> 
         socket_path = str(private / "model.sock")
         model = ModelProcess(
             threads=settings.model_threads,
+            dtype=settings.model_dtype,
             factory=settings.model_factory,
             listen=socket_path,
             authkey=key,

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from dialogue.model import DTYPES
 from dialogue.model.seam import LanguageModel
 from dialogue.phrasing import PhrasedQuestion, phrase_question
 from inference.domain import Domain, load_domain
@@ -190,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         "--temperature", type=float, default=0.0, help="0: greedy (with prompt lookup)"
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--dtype", choices=["bfloat16", "float32"], default="bfloat16")
+    parser.add_argument("--dtype", choices=DTYPES, default="auto")
     parser.add_argument("--quantize", action="store_true", help="int8 linear layers (float32)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (1 on a busy CPU)")
     parser.add_argument("--out", type=Path, help="write the JSON report here")

@@ -26,8 +26,9 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
+from dialogue.model import DTYPES, Dtype
 from dialogue.parsing import (
     AnswerParser,
     AskFeatures,
@@ -47,7 +48,7 @@ PARSERS = ("lm", "lm-only", "few-shot", "few-shot-only", "grounded", "substring"
 def make_parser(
     name: str,
     threads: int = 2,
-    dtype: Literal["bfloat16", "float32"] = "bfloat16",
+    dtype: Dtype = "auto",
     adapter: Path | None = None,
 ) -> AnswerParser:
     if name == "grounded":
@@ -286,9 +287,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument(
         "--dtype",
-        choices=("bfloat16", "float32"),
-        default="bfloat16",
-        help="the model's weights (the service runs bfloat16)",
+        choices=DTYPES,
+        default="auto",
+        help="the model's weights: auto (as the service) is bfloat16 where this CPU runs it fast",
     )
     ap.add_argument(
         "--adapter",

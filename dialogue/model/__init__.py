@@ -9,8 +9,12 @@ importing this package never loads torch:
 - `dialogue.model.weights`: finding the GGUF weights and the converted-copy cache;
 - `dialogue.model.fake`: a deterministic test double (`FakeLanguageModel`);
 - `dialogue.model.prompts`: the Jinja prompt renderer.
+
+`Dtype` ("auto", "bfloat16", "float32") and `resolve_dtype` say which precision a load
+runs in: "auto" is bfloat16 only on a CPU whose bfloat16 products are fast.
 """
 
+from dialogue.model._precision import DTYPES, Dtype, fast_bfloat16, resolve_dtype
 from dialogue.model.fake import FakeLanguageModel, GenerateCall, ScoreCall
 from dialogue.model.seam import (
     CHAT_ROLES,
@@ -24,6 +28,8 @@ from dialogue.model.seam import (
 
 __all__ = [
     "CHAT_ROLES",
+    "DTYPES",
+    "Dtype",
     "FakeLanguageModel",
     "GenerateCall",
     "Generation",
@@ -32,5 +38,7 @@ __all__ = [
     "StopReason",
     "chatml",
     "cut_at_stop",
+    "fast_bfloat16",
+    "resolve_dtype",
     "validate_generate_args",
 ]

@@ -9,11 +9,10 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from dialogue._errors import ModelError
-
-Dtype = Literal["bfloat16", "float32"]
+from dialogue.model._precision import Precision
 
 
 def saved_once(target: Path, build: Callable[[], Any]) -> Path:
@@ -76,7 +75,7 @@ def read_tokenizer(directory: Path) -> Any:
         raise ModelError(f"could not load the tokenizer from {directory}: {exc}") from exc
 
 
-def weights_dir_for(directory: Path, dtype: Dtype) -> Path:
+def weights_dir_for(directory: Path, dtype: Precision) -> Path:
     """The folder of the converted weights in `dtype` (a bfloat16 copy is made once)."""
     try:
         return _bfloat16_copy(directory) if dtype == "bfloat16" else directory
@@ -84,7 +83,7 @@ def weights_dir_for(directory: Path, dtype: Dtype) -> Path:
         raise ModelError(f"could not make a bfloat16 copy in {directory}: {exc}") from exc
 
 
-def read_weights(folder: Path, dtype: Dtype) -> Any:
+def read_weights(folder: Path, dtype: Precision) -> Any:
     """The model saved in `folder`, in evaluation mode."""
     import torch
     from transformers import AutoModelForCausalLM

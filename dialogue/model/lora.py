@@ -3,7 +3,8 @@ phrasing one (`clarify train-phrasing`).
 
 A task brings its examples and a batch loss; this module loads the base weights as the server
 loads them (the float32 conversion of the same GGUF file), wraps them with peft LoRA on every
-projection, and runs AdamW under bfloat16 autocast with a linear warmup and a cosine decay. Runs
+projection, and runs AdamW (under bfloat16 autocast where this CPU's bfloat16 products are fast,
+`forward_precision`) with a linear warmup and a cosine decay. Runs
 are seeded and checkpointed every `checkpoint_every` steps in the work dir; a run killed midway
 resumes from its last checkpoint when started again with the same arguments. The adapter is
 written as `adapter.safetensors` (the A/B matrices in bfloat16); the task writes the manifest.
@@ -12,6 +13,7 @@ written as `adapter.safetensors` (the A/B matrices in bfloat16); the task writes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -23,6 +25,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from dialogue.model._precision import fast_bfloat16
 from dialogue.model.weights import sha256_file
 
 TARGET_MODULES = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
@@ -144,8 +147,17 @@ def hyperparameters(args: argparse.Namespace) -> dict[str, Any]:
         "batch": args.batch,
         "target_modules": list(TARGET_MODULES),
         "schedule": f"linear warmup 5%, cosine to 10% over {args.steps} steps",
-        "dtype": "float32 weights, bfloat16 autocast",
+        "dtype": "float32 weights, bfloat16 autocast" if fast_bfloat16() else "float32",
     }
+
+
+def forward_precision() -> contextlib.AbstractContextManager[Any]:
+    """What a task's batch loss runs its forward pass under: bfloat16 autocast on a CPU with fast
+    bfloat16 products, float32 elsewhere (on a 2-core AVX2 CPU a step of the parser's loop took
+    331 s under autocast against 10 s in float32)."""
+    import torch
+
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=fast_bfloat16())
 
 
 def load_base(threads: int) -> tuple[Any, Any, str]:

@@ -12,7 +12,7 @@ every connection must prove), keeps it running (`supervise`: a child that dies i
 again) and hands the socket to its workers, which call it through `ModelClient`. The child
 answers one call at a time, whoever sends it; the others wait in line.
 
-    python -m dialogue.model.process --fd N [--threads 2] [--dtype bfloat16] [--factory mod:fn]
+    python -m dialogue.model.process --fd N [--threads 2] [--dtype auto] [--factory mod:fn]
                                      [--listen PATH]  (key in CLARIFY_MODEL_AUTHKEY)
 
 is the child's command line; the parent starts it, nobody else needs to.
@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from dialogue._errors import ModelError, ModelUnavailableError
+from dialogue.model._precision import DTYPES, check_dtype
 from dialogue.model.seam import Generation, LanguageModel
 
 logger = logging.getLogger(__name__)
@@ -106,7 +107,7 @@ class ModelProcess(_RemoteModel):
         self,
         *,
         threads: int = 2,
-        dtype: str = "bfloat16",
+        dtype: str = "auto",
         factory: str | None = None,
         ready_timeout_s: float = 300.0,
         call_timeout_s: float = 120.0,
@@ -115,8 +116,7 @@ class ModelProcess(_RemoteModel):
     ) -> None:
         if threads < 1:
             raise ModelError(f"threads must be at least 1, got {threads}")
-        if dtype not in ("bfloat16", "float32"):
-            raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+        check_dtype(dtype)  # resolved in the child, where torch is imported
         if not ready_timeout_s > 0 or not call_timeout_s > 0:
             raise ModelError(
                 f"timeouts must be positive, got {ready_timeout_s} and {call_timeout_s}"
@@ -392,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m dialogue.model.process")
     parser.add_argument("--fd", type=int, required=True)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--dtype", default="bfloat16")
+    parser.add_argument("--dtype", choices=DTYPES, default="auto")
     parser.add_argument("--factory", default=None)
     parser.add_argument("--listen", default=None)
     args = parser.parse_args(argv)

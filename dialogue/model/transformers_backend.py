@@ -32,13 +32,13 @@ from dialogue.model._adapters import (
     phrasing_adapter_dir,
 )
 from dialogue.model._loading import (
-    Dtype,
     collector_paused,
     read_tokenizer,
     read_weights,
     weights_dir_for,
 )
 from dialogue.model._lookup import greedy_lookup
+from dialogue.model._precision import Dtype, Precision, resolve_dtype
 from dialogue.model.seam import Generation, StopReason, cut_at_stop, validate_generate_args
 from dialogue.model.weights import ensure_converted
 
@@ -420,7 +420,7 @@ def load_model(
     *,
     cache_dir: str | os.PathLike[str] | None = None,
     threads: int = 2,
-    dtype: Dtype = "bfloat16",
+    dtype: Dtype = "auto",
     quantize: bool = False,
     adapter: str | os.PathLike[str] | None = None,
 ) -> TransformersModel:
@@ -431,15 +431,19 @@ def load_model(
     load, so a call costs what it costs without one. The service holds two merged copies, one
     per adapter (`load_serving_model`).
 
-    `quantize` applies int8 dynamic quantisation to the decoder's linear layers (float32 only).
-    It is not the default: on our ranking checks it moved scores by up to 10 nats and reordered
-    candidates, where bfloat16 stayed within 0.3 of float32 with the same rankings.
+    `dtype` "auto" is bfloat16 on a CPU with fast bfloat16 products and float32 elsewhere
+    (`dialogue.model._precision`).
+
+    `quantize` applies int8 dynamic quantisation to the decoder's linear layers (float32 only;
+    "auto" then means float32). It is not the default: on our ranking checks it moved scores by
+    up to 10 nats and reordered candidates, where bfloat16 stayed within 0.3 of float32 with
+    the same rankings.
     """
-    _check_load_arguments(threads, dtype)
-    if quantize and dtype != "float32":
+    if quantize and dtype == "bfloat16":
         raise ModelError(f"quantize=True needs dtype='float32', got {dtype!r}")
+    precision = _check_load_arguments(threads, "float32" if quantize else dtype)
     with collector_paused():
-        model = _load(cache_dir, threads, dtype, quantize)
+        model = _load(cache_dir, threads, precision, quantize)
         if adapter is not None:
             merge_adapter(model.hf_model, Path(adapter))
             model.name += " + " + Path(adapter).name
@@ -450,7 +454,7 @@ def load_serving_model(
     *,
     cache_dir: str | os.PathLike[str] | None = None,
     threads: int = 2,
-    dtype: Dtype = "bfloat16",
+    dtype: Dtype = "auto",
     adapter: str | os.PathLike[str] | None = None,
     phrasing_adapter: str | os.PathLike[str] | None = None,
 ) -> PairedModel:
@@ -465,14 +469,14 @@ def load_serving_model(
 
     directory = Path(adapter) if adapter is not None else parser_adapter_dir()
     wording = Path(phrasing_adapter) if phrasing_adapter is not None else phrasing_adapter_dir()
-    _check_load_arguments(threads, dtype)
+    precision = _check_load_arguments(threads, dtype)
     with collector_paused():
-        tokenizer, weights_dir = _open_cache(cache_dir, threads, dtype)
+        tokenizer, weights_dir = _open_cache(cache_dir, threads, precision)
 
         def read(folder: Path) -> Any:
-            return read_weights(folder, dtype)
+            return read_weights(folder, precision)
 
-        name = _model_name(dtype)
+        name = _model_name(precision)
         words = TransformersModel(
             read(merged_copy(weights_dir, wording, read)),
             tokenizer,
@@ -487,7 +491,7 @@ def load_serving_model(
 
 
 def _load(
-    cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Dtype, quantize: bool
+    cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Precision, quantize: bool
 ) -> TransformersModel:
     import torch
 
@@ -511,15 +515,15 @@ def _load(
     return TransformersModel(model, tokenizer, name=name)
 
 
-def _check_load_arguments(threads: int, dtype: str) -> None:
-    if dtype not in ("bfloat16", "float32"):
-        raise ModelError(f"dtype must be 'bfloat16' or 'float32', got {dtype!r}")
+def _check_load_arguments(threads: int, dtype: str) -> Precision:
+    """The precision to load in, once the arguments are known to be good."""
     if threads < 1:
         raise ModelError(f"threads must be at least 1, got {threads}")
+    return resolve_dtype(dtype)
 
 
 def _open_cache(
-    cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Dtype
+    cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Precision
 ) -> tuple[Any, Path]:
     """What every load starts with: torch's threads set, the weights converted (once), the
     tokenizer, and the folder of the weights in `dtype`."""

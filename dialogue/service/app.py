@@ -60,7 +60,9 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
                 model = client
             elif started is not None or settings.model_process:
                 process = started or ModelProcess(
-                    threads=settings.model_threads, factory=settings.model_factory
+                    threads=settings.model_threads,
+                    dtype=settings.model_dtype,
+                    factory=settings.model_factory,
                 )
                 app.state.model_process = process
                 process.wait_ready()
@@ -68,7 +70,9 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
             else:
                 from dialogue.model.transformers_backend import load_serving_model
 
-                model = load_serving_model(threads=settings.model_threads)
+                model = load_serving_model(
+                    threads=settings.model_threads, dtype=settings.model_dtype
+                )
             language = Language(
                 MeteredModel(model),
                 phrase_with_model=settings.phrase_with_model,

@@ -46,6 +46,9 @@ class Settings(BaseSettings):
     model_process: bool = True
     phrase_with_model: bool = True
     model_threads: int = Field(default=2, ge=1, le=64)
+    # The model's precision: "auto" is bfloat16 on a CPU with fast bfloat16 products (AVX-512,
+    # AMX) and float32 on one without (AVX2 only), where bfloat16 runs some 4 times slower.
+    model_dtype: Literal["auto", "bfloat16", "float32"] = "auto"
     model_concurrency: int = Field(default=1, ge=1, le=16)
     # Free-text requests at once (reading or waiting for the model); more get 503 at once.
     text_queue: int = Field(default=8, ge=1, le=1024)

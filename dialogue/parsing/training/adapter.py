@@ -28,10 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from dialogue.model import resolve_dtype
 from dialogue.model.lora import (
     MANIFEST_FILE,
     add_training_arguments,
     encoder,
+    forward_precision,
     load_base,
     run_training_cli,
     train_lora,
@@ -109,7 +111,7 @@ def _batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
         for position, _, _ in ex.marks:
             rows.append(b)
             positions.append(position)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with forward_precision():
         hidden = model.base_model.model.model(
             input_ids=input_ids, attention_mask=mask, use_cache=False
         )
@@ -178,7 +180,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
     and record it in its manifest."""
     from dialogue.model.transformers_backend import load_model
 
-    model = load_model(threads=threads, dtype="bfloat16", adapter=out)
+    model = load_model(threads=threads, adapter=out)
     rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
     manifest["dev_score"] = dev_score(model, rows)
@@ -187,7 +189,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
         "seed": seed + 1000,
         "concepts": "held out (corpus.is_dev_concept)",
         "sha256": corpus_hash(rows),
-        "reader": "ModelParser lm-only, bfloat16",
+        "reader": f"ModelParser lm-only, {resolve_dtype('auto')}",
     }
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest

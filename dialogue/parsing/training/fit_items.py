@@ -38,6 +38,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from dialogue.model import DTYPES
 from dialogue.parsing._asked import Kind
 from dialogue.parsing._calibration import Calibration, route_of
 from dialogue.parsing._grounding import Grounding
@@ -175,11 +176,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=2000)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--threads", type=int, default=2)
+    # The shipped fit read the model in bfloat16 (its provenance names the model and precision):
+    # `--dtype bfloat16` reproduces it on any CPU, slowly where bfloat16 is slow.
+    ap.add_argument("--dtype", choices=DTYPES, default="auto")
     ap.add_argument("--adapter", type=Path, default=None)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     adapter = args.adapter or parser_adapter_dir()
-    model = load_model(threads=args.threads, dtype="bfloat16", adapter=adapter)
+    model = load_model(threads=args.threads, dtype=args.dtype, adapter=adapter)
     inputs: list[tuple[Any, Any, str, object]] = []
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)
     for row in dev:

@@ -27,10 +27,12 @@ from typing import Any
 
 import numpy as np
 
+from dialogue.model import resolve_dtype
 from dialogue.model.lora import (
     MANIFEST_FILE,
     add_training_arguments,
     encoder,
+    forward_precision,
     load_base,
     run_training_cli,
     train_lora,
@@ -71,7 +73,7 @@ def batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
             rows.append(b)
             positions.append(t - 1)
             targets.append(ex.ids[t])
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with forward_precision():
         hidden = model.base_model.model.model(
             input_ids=input_ids, attention_mask=mask, use_cache=False
         )
@@ -129,13 +131,13 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
     """Score the adapter in `out` on `n` dev questions and record it in its manifest."""
     from dialogue.model.transformers_backend import load_model
 
-    model = load_model(threads=threads, dtype="bfloat16", adapter=out)
+    model = load_model(threads=threads, adapter=out)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
     manifest["dev_score"] = dev_score(model, n, seed + 1000)
     manifest["dev_questions"] = {
         "n": n,
         "seed": seed + 1000,
-        "reader": "phrase_question, 4 candidates, bfloat16, a 5 s budget",
+        "reader": f"phrase_question, 4 candidates, {resolve_dtype('auto')}, a 5 s budget",
     }
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest

@@ -131,7 +131,7 @@ def test_a_model_that_cannot_load_says_why():
     ("kwargs", "message"),
     [
         ({"threads": 0}, "threads must be at least 1, got 0"),
-        ({"dtype": "float8"}, "dtype must be 'bfloat16' or 'float32', got 'float8'"),
+        ({"dtype": "float8"}, "dtype must be 'auto', 'bfloat16' or 'float32', got 'float8'"),
         ({"call_timeout_s": 0}, "timeouts must be positive"),
     ],
 )

@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from dialogue._errors import ModelError
+from dialogue.model import resolve_dtype
 from dialogue.model.seam import Generation, chatml
 from dialogue.model.transformers_backend import TransformersModel, load_model
 
@@ -303,20 +304,24 @@ def test_the_model_in_its_own_process_answers_as_in_this_one():
 
     reader = load_model(threads=THREADS, adapter=parser_adapter_dir())
     words = load_model(threads=THREADS, adapter=phrasing_adapter_dir())
+    # The weights are the same to the bit (the child reads the saved merge, this process merges
+    # at load), but float32 products on an AVX2 CPU differ in the last bits with the arrays'
+    # alignment in memory (measured: up to 1.6e-5 nats).
+    close = 1e-6 if resolve_dtype("auto") == "bfloat16" else 1e-4
     with ModelProcess(threads=THREADS) as process:
         process.wait_ready(timeout_s=300)
         # The service's pair: the phrasing adapter's copy words, the parser's copy reads.
         assert process.name == f"{words.name}; reading with {reader.name}"
         for prefix, prompt, continuations in CASES:
             assert process.score(prefix, prompt, continuations) == pytest.approx(
-                words.score(prefix, prompt, continuations), abs=1e-6
+                words.score(prefix, prompt, continuations), abs=close
             )
         for prefix, segments, choices in CLASSIFY_CASES:
             assert process.classify(prefix, segments, choices) == [
-                pytest.approx(row, abs=1e-6) for row in reader.classify(prefix, segments, choices)
+                pytest.approx(row, abs=close) for row in reader.classify(prefix, segments, choices)
             ]
         kwargs = {"max_new_tokens": 8, "time_budget_s": 30.0, "num_samples": 2, "seed": 5}
         ours = words.generate(PREFIX, QUESTION, **kwargs)
         theirs = process.generate(PREFIX, QUESTION, **kwargs)
         assert [g.text for g in theirs] == [g.text for g in ours]
-        assert [g.log_prob for g in theirs] == pytest.approx([g.log_prob for g in ours], abs=1e-6)
+        assert [g.log_prob for g in theirs] == pytest.approx([g.log_prob for g in ours], abs=close)
