@@ -439,9 +439,11 @@ def load_model(
     up to 10 nats and reordered candidates, where bfloat16 stayed within 0.3 of float32 with
     the same rankings.
     """
-    if quantize and dtype == "bfloat16":
-        raise ModelError(f"quantize=True needs dtype='float32', got {dtype!r}")
-    precision = _check_load_arguments(threads, "float32" if quantize else dtype)
+    precision = _check_load_arguments(threads, dtype)
+    if quantize:
+        if dtype == "bfloat16":
+            raise ModelError(f"quantize=True needs dtype='float32', got {dtype!r}")
+        precision = "float32"  # int8 layers replace float32 ones
     with collector_paused():
         model = _load(cache_dir, threads, precision, quantize)
         if adapter is not None:

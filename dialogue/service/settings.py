@@ -9,6 +9,8 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from dialogue.model import Dtype
+
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CLARIFY_", extra="ignore")
@@ -48,7 +50,7 @@ class Settings(BaseSettings):
     model_threads: int = Field(default=2, ge=1, le=64)
     # The model's precision: "auto" is bfloat16 on a CPU with fast bfloat16 products (AVX-512,
     # AMX) and float32 on one without (AVX2 only), where bfloat16 runs some 4 times slower.
-    model_dtype: Literal["auto", "bfloat16", "float32"] = "auto"
+    model_dtype: Dtype = "auto"
     model_concurrency: int = Field(default=1, ge=1, le=16)
     # Free-text requests at once (reading or waiting for the model); more get 503 at once.
     text_queue: int = Field(default=8, ge=1, le=1024)

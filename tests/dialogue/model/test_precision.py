@@ -44,6 +44,14 @@ def test_a_bad_dtype_is_named(bad):
         resolve_dtype(bad)
 
 
+@pytest.mark.parametrize("quantize", [False, True])
+def test_a_load_names_a_bad_dtype_before_reading_anything(quantize):
+    from dialogue.model.transformers_backend import load_model
+
+    with pytest.raises(ModelError, match="got 'float8'"):
+        load_model(dtype="float8", quantize=quantize)  # type: ignore[arg-type]
+
+
 def test_the_cpu_test_agrees_with_the_cpu_flags():
     """torch takes its fast bfloat16 path on x86 CPUs with the AVX-512 core set (BW, VL, DQ);
     an AVX2-only CPU (where bfloat16 measured 4 times slower than float32) must read as slow."""
