@@ -29,6 +29,10 @@ from dialogue.model._precision import fast_bfloat16
 from dialogue.model.weights import sha256_file
 
 TARGET_MODULES = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+# With --group-by-length, examples are sorted by length within windows of this many batches of
+# the shuffled order: wide enough that a batch pads little, narrow enough that a batch still mixes
+# question kinds and styles (which length correlates with).
+LENGTH_WINDOW_BATCHES = 8
 ADAPTER_FILE = "adapter.safetensors"
 MANIFEST_FILE = "manifest.json"
 
@@ -58,6 +62,11 @@ def add_training_arguments(
         help="end the run at this step (the schedule stays planned over --steps)",
     )
     ap.add_argument("--batch", type=int, default=batch)
+    ap.add_argument(
+        "--group-by-length",
+        action="store_true",
+        help="batch examples of like length together (less padding, so faster steps)",
+    )
     ap.add_argument("--rank", type=int, default=16)
     ap.add_argument("--alpha", type=int, default=32)
     ap.add_argument("--lr", type=float, default=lr)
@@ -147,6 +156,11 @@ def hyperparameters(args: argparse.Namespace) -> dict[str, Any]:
         "batch": args.batch,
         "target_modules": list(TARGET_MODULES),
         "schedule": f"linear warmup 5%, cosine to 10% over {args.steps} steps",
+        "batches": (
+            f"grouped by length within {LENGTH_WINDOW_BATCHES}-batch windows"
+            if args.group_by_length
+            else "shuffled"
+        ),
         "dtype": "float32 weights, bfloat16 autocast" if fast_bfloat16() else "float32",
     }
 
@@ -177,15 +191,45 @@ def load_base(threads: int) -> tuple[Any, Any, str]:
     return model, tokenizer, sha256_file(find_weights())
 
 
+def batch_schedule(
+    lengths: Sequence[int], batch: int, seed: int, *, by_length: bool
+) -> Callable[[int], list[int]]:
+    """The examples (as indices into `lengths`) that a step trains on.
+
+    Shuffled: the examples in one seeded order (`seed + 1`), `batch` at a time, wrapping round
+    the end. By length: that order cut into windows of `LENGTH_WINDOW_BATCHES` batches, each
+    window sorted by length (stably) and cut into batches, and the epoch's batches shuffled again
+    (`seed + 2`); every example is trained once an epoch, and the last batch of a window may be
+    short. A batch is padded to its longest example, so sorting removes most of the padding.
+    """
+    if batch < 1:
+        raise ValueError(f"batch must be at least 1, not {batch}")
+    n = len(lengths)
+    if n == 0:
+        raise ValueError("no training examples")
+    order = [int(i) for i in np.random.default_rng(seed + 1).permutation(n)]
+    if not by_length:
+        return lambda step: [order[(step * batch + i) % n] for i in range(batch)]
+    window = batch * LENGTH_WINDOW_BATCHES
+    batches: list[list[int]] = []
+    for start in range(0, n, window):
+        chunk = sorted(order[start : start + window], key=lengths.__getitem__)
+        batches += [chunk[j : j + batch] for j in range(0, len(chunk), batch)]
+    plan = [batches[int(k)] for k in np.random.default_rng(seed + 2).permutation(len(batches))]
+    return lambda step: list(plan[step % len(plan)])
+
+
 def train_lora(
     base: Any,
     tokenizer: Any,
     data: Sequence[Example],
     batch_loss: BatchLoss,
     args: argparse.Namespace,
+    lengths: Sequence[int],
 ) -> TrainedAdapter:
     """Train a LoRA adapter on `data` with `batch_loss(model, batch, pad_id)` and write it to
-    `args.out`, with denormals flushed to zero while it lasts.
+    `args.out`, with denormals flushed to zero while it lasts; `lengths` are the examples' token
+    counts, which `--group-by-length` batches by (`batch_schedule`).
 
     LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
     denormal arithmetic on CPU is many times slower. Flushing is processor state for the whole
@@ -195,7 +239,7 @@ def train_lora(
 
     torch.set_flush_denormal(True)
     try:
-        return _train(base, tokenizer, data, batch_loss, args)
+        return _train(base, tokenizer, data, batch_loss, args, lengths)
     finally:
         torch.set_flush_denormal(False)
 
@@ -206,6 +250,7 @@ def _train(
     data: Sequence[Example],
     batch_loss: BatchLoss,
     args: argparse.Namespace,
+    lengths: Sequence[int],
 ) -> TrainedAdapter:
     import torch
     from peft import (
@@ -216,9 +261,9 @@ def _train(
     )
     from safetensors.torch import save_file
 
-    if not data:
-        raise ValueError("no training examples")
-    order = np.random.default_rng(args.seed + 1).permutation(len(data))
+    if len(lengths) != len(data):
+        raise ValueError(f"{len(lengths)} lengths for {len(data)} examples")
+    batch_at = batch_schedule(lengths, args.batch, args.seed, by_length=args.group_by_length)
     config = LoraConfig(
         r=args.rank,
         lora_alpha=args.alpha,
@@ -257,9 +302,7 @@ def _train(
     # checkpoint may already hold (so a run can be cut short without training again).
     stop = args.steps if args.stop_after is None else min(args.stop_after, args.steps)
     while step < stop:
-        at = (step * args.batch) % len(data)
-        idx = [int(order[(at + i) % len(data)]) for i in range(args.batch)]
-        loss = batch_loss(model, [data[i] for i in idx], pad_id)
+        loss = batch_loss(model, [data[i] for i in batch_at(step)], pad_id)
         optimiser.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)

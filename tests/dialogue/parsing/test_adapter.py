@@ -57,6 +57,7 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
         "8",
         "--threads",
         "1",
+        "--group-by-length",
     ]
     code = main([*args, "--work-dir", str(tmp_path / "work"), "--out", str(out), "--no-dev"])
     assert code == 0
@@ -65,6 +66,7 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     assert (tiny * 0.5)[0] > 0.0
     manifest = _manifest(out)
     assert manifest["steps"] == 2 and len(manifest["loss_curve"]) == 1
+    assert manifest["hyperparameters"]["batches"].startswith("grouped by length")
     data = (out / ADAPTER_FILE).read_bytes()
     assert hashlib.sha256(data).hexdigest() == manifest["adapter_sha256"]
     model = load_model(dtype="float32", adapter=out)
