@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -36,7 +36,15 @@ LENGTH_WINDOW_BATCHES = 8
 ADAPTER_FILE = "adapter.safetensors"
 MANIFEST_FILE = "manifest.json"
 
-Example = TypeVar("Example")
+
+class TokenisedExample(Protocol):
+    """What the loop needs of a task's example: its input ids (their count is its length)."""
+
+    @property
+    def ids(self) -> Sequence[int]: ...
+
+
+Example = TypeVar("Example", bound=TokenisedExample)
 BatchLoss = Callable[[Any, list[Any], int], Any]
 
 
@@ -225,11 +233,10 @@ def train_lora(
     data: Sequence[Example],
     batch_loss: BatchLoss,
     args: argparse.Namespace,
-    lengths: Sequence[int],
 ) -> TrainedAdapter:
     """Train a LoRA adapter on `data` with `batch_loss(model, batch, pad_id)` and write it to
-    `args.out`, with denormals flushed to zero while it lasts; `lengths` are the examples' token
-    counts, which `--group-by-length` batches by (`batch_schedule`).
+    `args.out`, with denormals flushed to zero while it lasts; `--group-by-length` batches the
+    examples by their token counts (`batch_schedule`).
 
     LoRA's B matrices start at zero: their small updates are denormal floats for a while, and
     denormal arithmetic on CPU is many times slower. Flushing is processor state for the whole
@@ -239,7 +246,7 @@ def train_lora(
 
     torch.set_flush_denormal(True)
     try:
-        return _train(base, tokenizer, data, batch_loss, args, lengths)
+        return _train(base, tokenizer, data, batch_loss, args)
     finally:
         torch.set_flush_denormal(False)
 
@@ -250,7 +257,6 @@ def _train(
     data: Sequence[Example],
     batch_loss: BatchLoss,
     args: argparse.Namespace,
-    lengths: Sequence[int],
 ) -> TrainedAdapter:
     import torch
     from peft import (
@@ -261,9 +267,9 @@ def _train(
     )
     from safetensors.torch import save_file
 
-    if len(lengths) != len(data):
-        raise ValueError(f"{len(lengths)} lengths for {len(data)} examples")
-    batch_at = batch_schedule(lengths, args.batch, args.seed, by_length=args.group_by_length)
+    batch_at = batch_schedule(
+        [len(ex.ids) for ex in data], args.batch, args.seed, by_length=args.group_by_length
+    )
     config = LoraConfig(
         r=args.rank,
         lora_alpha=args.alpha,

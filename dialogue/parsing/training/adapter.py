@@ -136,7 +136,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     rows = generate_corpus(args.rows, np.random.default_rng(args.seed))
     base, tokenizer, base_sha = load_base(args.threads)
     data = examples(rows, encoder(tokenizer))
-    trained = train_lora(base, tokenizer, data, _batch_loss, args, [len(ex.ids) for ex in data])
+    trained = train_lora(base, tokenizer, data, _batch_loss, args)
     manifest = write_manifest(
         args,
         trained,
