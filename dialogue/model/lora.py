@@ -1,13 +1,15 @@
 """The LoRA fine-tuning loop both adapters share: the parser's (`clarify train-adapter`) and the
 phrasing one (`clarify train-phrasing`).
 
-A task brings its examples and a batch loss; this module loads the base weights as the server
-loads them (the float32 conversion of the same GGUF file), wraps them with peft LoRA on every
-projection, and runs AdamW (under bfloat16 autocast where this CPU's bfloat16 products are fast,
-`forward_precision`) with a linear warmup and a cosine decay. Runs
-are seeded and checkpointed every `checkpoint_every` steps in the work dir; a run killed midway
-resumes from its last checkpoint when started again with the same arguments. The adapter is
-written as `adapter.safetensors` (the A/B matrices in bfloat16); the task writes the manifest.
+A task brings its examples and a batch loss; both tasks' losses read the hidden states through
+`training_forward.hidden_states_at` (the batch's shared prefix run once, its rows in groups of
+like length: the numbers of one padded pass, for fewer token-passes). This module loads the base
+weights as the server loads them (the float32 conversion of the same GGUF file), wraps them with
+peft LoRA on every projection, and runs AdamW (under bfloat16 autocast where this CPU's bfloat16
+products are fast, `forward_precision`) with a linear warmup and a cosine decay. Runs are seeded
+and checkpointed every `checkpoint_every` steps in the work dir; a run killed midway resumes from
+its last checkpoint when started again with the same arguments. The adapter is written as
+`adapter.safetensors` (the A/B matrices in bfloat16); the task writes the manifest.
 """
 
 from __future__ import annotations

@@ -39,6 +39,7 @@ from dialogue.model.lora import (
     train_lora,
     write_manifest,
 )
+from dialogue.model.training_forward import HiddenStates, hidden_states_at
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
 from dialogue.parsing._items import check_segments, check_targets, checks, item_prefix
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
@@ -98,24 +99,20 @@ def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
     return out
 
 
-def _batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
+def batch_loss(
+    model: Any, batch: list[Example], pad_id: int, forward: HiddenStates = hidden_states_at
+) -> Any:
+    """Mean cross-entropy of the trained checks' replies, each over that check's replies only,
+    read at the check line's last token; `forward` computes the hidden states there."""
     import torch
 
-    width = max(len(ex.ids) for ex in batch)
-    input_ids = torch.full((len(batch), width), pad_id, dtype=torch.long)
-    mask = torch.zeros((len(batch), width), dtype=torch.long)
-    rows, positions = [], []
-    for b, ex in enumerate(batch):
-        input_ids[b, : len(ex.ids)] = torch.tensor(ex.ids)
-        mask[b, : len(ex.ids)] = 1
-        for position, _, _ in ex.marks:
-            rows.append(b)
-            positions.append(position)
     with forward_precision():
-        hidden = model.base_model.model.model(
-            input_ids=input_ids, attention_mask=mask, use_cache=False
+        picked = forward(
+            model.base_model.model.model,
+            [ex.ids for ex in batch],
+            [[position for position, _, _ in ex.marks] for ex in batch],
+            pad_id,
         )
-        picked = hidden.last_hidden_state[torch.tensor(rows), torch.tensor(positions)]
         logits = model.base_model.model.lm_head(picked).float()
     losses = []
     i = 0
@@ -136,7 +133,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     rows = generate_corpus(args.rows, np.random.default_rng(args.seed))
     base, tokenizer, base_sha = load_base(args.threads)
     data = examples(rows, encoder(tokenizer))
-    trained = train_lora(base, tokenizer, data, _batch_loss, args)
+    trained = train_lora(base, tokenizer, data, batch_loss, args)
     manifest = write_manifest(
         args,
         trained,

@@ -38,6 +38,7 @@ from dialogue.model.lora import (
     train_lora,
     write_manifest,
 )
+from dialogue.model.training_forward import hidden_states_at
 from dialogue.phrasing.training.corpus import corpus_hash, generate_phrasing_corpus
 
 
@@ -62,22 +63,14 @@ def batch_loss(model: Any, batch: list[Example], pad_id: int) -> Any:
     the vocabulary projection is taken only at those positions."""
     import torch
 
-    width = max(len(ex.ids) for ex in batch)
-    input_ids = torch.full((len(batch), width), pad_id, dtype=torch.long)
-    mask = torch.zeros((len(batch), width), dtype=torch.long)
-    rows, positions, targets = [], [], []
-    for b, ex in enumerate(batch):
-        input_ids[b, : len(ex.ids)] = torch.tensor(ex.ids)
-        mask[b, : len(ex.ids)] = 1
-        for t in range(ex.start, len(ex.ids)):
-            rows.append(b)
-            positions.append(t - 1)
-            targets.append(ex.ids[t])
+    targets = [t for ex in batch for t in ex.ids[ex.start :]]
     with forward_precision():
-        hidden = model.base_model.model.model(
-            input_ids=input_ids, attention_mask=mask, use_cache=False
+        picked = hidden_states_at(
+            model.base_model.model.model,
+            [ex.ids for ex in batch],
+            [range(ex.start - 1, len(ex.ids) - 1) for ex in batch],
+            pad_id,
         )
-        picked = hidden.last_hidden_state[torch.tensor(rows), torch.tensor(positions)]
         logits = model.base_model.model.lm_head(picked).float()
     return torch.nn.functional.cross_entropy(logits, torch.tensor(targets))
 

@@ -104,7 +104,7 @@ def test_a_few_steps_on_one_batch_fit_it() -> None:
     from peft import LoraConfig, get_peft_model
 
     from dialogue.model.lora import TARGET_MODULES, encoder, load_base
-    from dialogue.parsing.training.adapter import _batch_loss, examples
+    from dialogue.parsing.training.adapter import batch_loss, examples
 
     base, tokenizer, _ = load_base(1)
     encode = encoder(tokenizer)
@@ -114,13 +114,13 @@ def test_a_few_steps_on_one_batch_fit_it() -> None:
     model = get_peft_model(base, config)
     params = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.AdamW(params, lr=2e-3)
-    first = float(_batch_loss(model, batch, 0).detach())
+    first = float(batch_loss(model, batch, 0).detach())
     for _ in range(6):
-        loss = _batch_loss(model, batch, 0)
+        loss = batch_loss(model, batch, 0)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-    assert float(_batch_loss(model, batch, 0).detach()) < 0.5 * first
+    assert float(batch_loss(model, batch, 0).detach()) < 0.5 * first
 
 
 def test_the_model_parsers_calibration_was_fit_for_the_committed_adapter() -> None:
