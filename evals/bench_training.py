@@ -7,8 +7,9 @@ batch 16, the shuffled order), with the shipped LoRA settings, each run forward 
 once as one right-padded pass over the batch (`padded`, how the loop ran before), then with
 `dialogue.model.training_forward.hidden_states_at` (the shared prefix run once, the rows in
 1 to 4 groups of like length). The weights stay as they are between steps, so every variant
-sees the same numbers, and the variants take turns on each batch. Prints, per variant, the median seconds of a forward and backward pass,
-the token-passes it ran, and how far its losses are from the padded pass's.
+sees the same numbers, and the variants take turns on each batch. Prints, per variant, the median
+seconds of a forward and backward pass, the token-passes it ran, and how far its losses are from
+the padded pass's.
 """
 
 from __future__ import annotations

@@ -6,8 +6,9 @@ waste that no number the loss reads depends on (attention is causal, so a positi
 the positions before it, and padded positions are masked out):
 
 - the tokens every row starts with (the parser's instruction line, 23 tokens, and the
-  `Object:` after it, of its corpus's 95-token mean answer) are computed B times over. They run once here, and every row attends
-  to the same keys and values, so their gradient sums over the rows as in the padded pass;
+  `Object:` after it, of its corpus's 95-token mean answer) are computed B times over. They run
+  once here, and every row attends to the same keys and values, so their gradient sums over the
+  rows as in the padded pass;
 - a short row is padded to the batch's longest (21% of the parser corpus's shuffled batch
   tokens). The rows are sorted by length and run in `groups` parts, each padded only to its
   own longest.
