@@ -73,8 +73,8 @@ def main() -> None:
         ("padded", padded_hidden_states_at, None)
     ]
     for groups in args.groups:
-        forward = functools.partial(hidden_states_at, groups=groups)
-        variants.append((f"shared prefix, {groups} group(s)", forward, groups))
+        grouped = functools.partial(hidden_states_at, groups=groups)
+        variants.append((f"shared prefix, {groups} group(s)", grouped, groups))
     print(f"{args.steps} batches of {args.batch}, {args.threads} thread(s)")
     # One untimed pass first (the first allocations are slow), then the variants take turns on
     # each batch, so a change in the machine's load touches them alike.
