@@ -25,10 +25,10 @@ import numpy as np
 from dialogue.model.lora import TARGET_MODULES, batch_schedule, encoder, load_base
 from dialogue.model.training_forward import (
     HiddenStates,
-    common_prefix_len,
     hidden_states_at,
     padded_hidden_states_at,
 )
+from dialogue.model.transformers_backend import common_prefix_len
 from dialogue.parsing.training.adapter import Example, batch_loss, examples
 from dialogue.parsing.training.corpus import generate_corpus
 

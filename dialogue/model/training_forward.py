@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from dialogue.model.transformers_backend import common_prefix_len
+
 # Parts a batch runs in, by length: each part is one more pass, and each pass pads less. On the
 # parser's corpus three parts took the fewest seconds a step, two within 3% of it and four more
 # (`python -m evals.bench_training`, docs/parsing.md#training).
@@ -31,18 +33,6 @@ LENGTH_GROUPS = 3
 
 # (decoder, rows, positions, pad_id) -> the hidden states at those positions, in row order.
 HiddenStates = Callable[[Any, Sequence[Sequence[int]], Sequence[Sequence[int]], int], Any]
-
-
-def common_prefix_len(rows: Sequence[Sequence[int]]) -> int:
-    """How many leading tokens all `rows` share."""
-    if not rows:
-        return 0
-    shortest = min(len(row) for row in rows)
-    first = rows[0]
-    for n in range(shortest):
-        if any(row[n] != first[n] for row in rows):
-            return n
-    return shortest
 
 
 def hidden_states_at(

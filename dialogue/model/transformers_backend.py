@@ -115,7 +115,7 @@ class TransformersModel:
             state = self._prefix_state(prefix)
             prompt_ids = _within_budget(self.encode(prompt))
             encoded = [self.encode(prompt + c) for c in continuations]
-            seams = [_common_prefix_len(prompt_ids, ids) for ids in encoded]
+            seams = [common_prefix_len([prompt_ids, ids]) for ids in encoded]
             # The prompt tokens every row shares; its last token heads each row (see module doc).
             shared = [*state.last_token, *prompt_ids[: min(seams)]]
             if not shared:
@@ -407,13 +407,16 @@ def segment_ids(
     return ids, marks
 
 
-def _common_prefix_len(a: Sequence[int], b: Sequence[int]) -> int:
-    n = 0
-    for x, y in zip(a, b, strict=False):
-        if x != y:
-            break
-        n += 1
-    return n
+def common_prefix_len(rows: Sequence[Sequence[int]]) -> int:
+    """How many leading tokens all `rows` share (0 for no rows)."""
+    if not rows:
+        return 0
+    shortest = min(len(row) for row in rows)
+    first = rows[0]
+    for n in range(shortest):
+        if any(row[n] != first[n] for row in rows):
+            return n
+    return shortest
 
 
 def load_model(

@@ -9,10 +9,10 @@ from typing import Any
 import pytest
 
 from dialogue.model.training_forward import (
-    common_prefix_len,
     hidden_states_at,
     padded_hidden_states_at,
 )
+from dialogue.model.transformers_backend import common_prefix_len
 
 
 @pytest.fixture(scope="module")
