@@ -27,20 +27,18 @@ from dialogue.model.training_forward import (
     HiddenStates,
     hidden_states_at,
     padded_hidden_states_at,
+    plan_forward,
 )
-from dialogue.model.transformers_backend import common_prefix_len
-from dialogue.parsing.training.adapter import Example, batch_loss, examples
+from dialogue.parsing.training.adapter import Example, batch_loss, examples, marks
 from dialogue.parsing.training.corpus import generate_corpus
 
 
 def token_passes(batch: list[Example], groups: int | None) -> int:
     """Token positions a variant runs: `None` is the padded pass."""
-    lengths = sorted(len(ex.ids) for ex in batch)
+    rows = [ex.ids for ex in batch]
     if groups is None:
-        return len(lengths) * lengths[-1]
-    shared = common_prefix_len([ex.ids for ex in batch])
-    parts = np.array_split(np.array(lengths), min(groups, len(lengths)))
-    return shared + sum(len(part) * (int(part[-1]) - shared) for part in parts)
+        return len(rows) * max(len(row) for row in rows)
+    return plan_forward(rows, marks(batch), groups).token_passes(rows)
 
 
 def main() -> None:

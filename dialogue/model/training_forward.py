@@ -20,6 +20,7 @@ rounding (the tests compare the two), and the loop's order of examples is untouc
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -35,22 +36,26 @@ LENGTH_GROUPS = 3
 HiddenStates = Callable[[Any, Sequence[Sequence[int]], Sequence[Sequence[int]], int], Any]
 
 
-def hidden_states_at(
-    decoder: Any,
-    rows: Sequence[Sequence[int]],
-    positions: Sequence[Sequence[int]],
-    pad_id: int,
-    *,
-    groups: int = LENGTH_GROUPS,
-) -> Any:
-    """The last hidden state at each of `positions[b]` in row `b`, stacked in row order and then
-    in the order given: a tensor of (number of positions, hidden size).
+@dataclass(frozen=True, slots=True)
+class ForwardPlan:
+    """How `hidden_states_at` runs a batch: the leading tokens run once, then each group of rows
+    (indices into the batch, shortest first) in one pass padded to its longest."""
 
-    `decoder` is the transformer body (a `LlamaModel`: ids in, hidden states out). Rows with no
-    positions are not run, since nothing the loss reads comes from them.
-    """
-    import torch
+    shared: int
+    groups: tuple[tuple[int, ...], ...]
 
+    def token_passes(self, rows: Sequence[Sequence[int]]) -> int:
+        """Token positions the plan runs over `rows`, the batch it was made for."""
+        return self.shared + sum(
+            len(group) * (max(len(rows[b]) for b in group) - self.shared) for group in self.groups
+        )
+
+
+def plan_forward(
+    rows: Sequence[Sequence[int]], positions: Sequence[Sequence[int]], groups: int = LENGTH_GROUPS
+) -> ForwardPlan:
+    """The plan for reading `positions[b]` of each row `b`, checked. Rows with no positions are
+    in no group, since nothing the loss reads comes from them."""
     if len(rows) != len(positions):
         raise ValueError(f"{len(rows)} rows but positions for {len(positions)}")
     if groups < 1:
@@ -65,11 +70,33 @@ def hidden_states_at(
     # The shared part stops before the first position read, so every read lies in a row's own
     # part and each run row has at least one token of its own.
     shared = min(common_prefix_len([rows[b] for b in live]), *(min(positions[b]) for b in live))
+    by_length = sorted(live, key=lambda b: len(rows[b]))
+    parts = np.array_split(np.array(by_length), min(groups, len(by_length)))
+    return ForwardPlan(shared, tuple(tuple(int(b) for b in part) for part in parts))
+
+
+def hidden_states_at(
+    decoder: Any,
+    rows: Sequence[Sequence[int]],
+    positions: Sequence[Sequence[int]],
+    pad_id: int,
+    *,
+    groups: int = LENGTH_GROUPS,
+) -> Any:
+    """The last hidden state at each of `positions[b]` in row `b`, stacked in row order and then
+    in the order given: a tensor of (number of positions, hidden size), run as `plan_forward`
+    plans it.
+
+    `decoder` is the transformer body (a `LlamaModel`: ids in, hidden states out).
+    """
+    import torch
+
+    plan = plan_forward(rows, positions, groups)
+    shared = plan.shared
+    live = sorted(b for group in plan.groups for b in group)  # row order
     prefix = _run_prefix(decoder, list(rows[live[0]][:shared])) if shared else None
     picked: dict[int, Any] = {}
-    by_length = sorted(live, key=lambda b: len(rows[b]))
-    for part in np.array_split(np.array(by_length), min(groups, len(by_length))):
-        members = [int(b) for b in part]
+    for members in plan.groups:
         width = max(len(rows[b]) for b in members) - shared
         ids = torch.full((len(members), width), pad_id, dtype=torch.long)
         mask = torch.zeros((len(members), shared + width), dtype=torch.long)

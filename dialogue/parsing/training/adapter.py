@@ -99,6 +99,11 @@ def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
     return out
 
 
+def marks(batch: list[Example]) -> list[list[int]]:
+    """Where each example's loss is read: the last token of each trained check line."""
+    return [[position for position, _, _ in ex.marks] for ex in batch]
+
+
 def batch_loss(
     model: Any, batch: list[Example], pad_id: int, forward: HiddenStates = hidden_states_at
 ) -> Any:
@@ -110,7 +115,7 @@ def batch_loss(
         picked = forward(
             model.base_model.model.model,
             [ex.ids for ex in batch],
-            [[position for position, _, _ in ex.marks] for ex in batch],
+            marks(batch),
             pad_id,
         )
         logits = model.base_model.model.lm_head(picked).float()

@@ -11,6 +11,7 @@ import pytest
 from dialogue.model.training_forward import (
     hidden_states_at,
     padded_hidden_states_at,
+    plan_forward,
 )
 from dialogue.model.transformers_backend import common_prefix_len
 
@@ -109,6 +110,17 @@ def test_bad_reads_are_refused_by_name() -> None:
         hidden_states_at(None, rows, [[0], [0]], 0, groups=0)
     with pytest.raises(ValueError, match="2 rows but positions for 1"):
         hidden_states_at(None, rows, [[0]], 0)
+
+
+def test_the_plan_shares_the_prefix_up_to_the_first_read_and_groups_rows_by_length() -> None:
+    rows = [[1, 2, 3, 4, 5, 6], [1, 2, 3, 9], [1, 2, 3, 4, 7, 8, 9, 9], [1, 2, 8]]
+    plan = plan_forward(rows, [[5], [3], [6, 7], []], groups=2)
+    assert plan.shared == 3  # [1, 2, 3]: row 3 is read nowhere, so it is not run
+    assert plan.groups == ((1, 0), (2,))  # shortest first, split as evenly as they go
+    assert plan.token_passes(rows) == 3 + 2 * (6 - 3) + 1 * (8 - 3)
+    early = plan_forward(rows, [[5], [1], [6], []], groups=1)
+    assert early.shared == 1 and early.groups == ((1, 0, 2),)
+    assert early.token_passes(rows) == 1 + 3 * 7
 
 
 def test_common_prefix_len() -> None:
