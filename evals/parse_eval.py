@@ -14,6 +14,10 @@ latency p50/p95 in ms; mean log-probability of the expected reading; accuracy by
 and, for a parser other than grounding, how many outcomes it changes, fixes and breaks against
 grounding alone), `errors.jsonl` (one line
 per miss) and `confusion.png`. Exits 1 when accuracy is below --fail-under, 2 on bad input.
+
+Each case's question is prepared before its answer is timed (`prepare`, untimed and reported
+apart), as the service prepares a question while the person answers; `--no-prepare` times the
+parse as the first sight of the question.
 """
 
 from __future__ import annotations
@@ -120,11 +124,15 @@ def _consults_model(parser: AnswerParser, grounding: Grounding) -> bool:
 
 
 def evaluate(
-    cases: Sequence[EvalCase], parser: AnswerParser, progress: bool = True
+    cases: Sequence[EvalCase], parser: AnswerParser, progress: bool = True, prepare: bool = True
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Run `parser` over `cases`: (report, errors)."""
+    """Run `parser` over `cases`: (report, errors). With `prepare`, a parser that can prepare a
+    question (`ModelParser.prepare`) does so before each answer is timed, as the service does
+    while the person answers; that time is reported on its own."""
     from tqdm import tqdm
 
+    prepare_question = getattr(parser, "prepare", None) if prepare else None
+    prepare_latencies: list[float] = []
     latencies: list[float] = []
     model_latencies: list[float] = []  # of the parses that consulted the model
     correct: Counter[str] = Counter()
@@ -136,6 +144,10 @@ def evaluate(
     against_grounding = parser.name != "grounded"
     against: Counter[str] = Counter()
     for case in tqdm(cases, desc=f"parse ({parser.name})", file=sys.stderr, disable=not progress):
+        if prepare_question is not None:
+            start = time.perf_counter()
+            prepare_question(case.asked, case.context)
+            prepare_latencies.append((time.perf_counter() - start) * 1000)
         start = time.perf_counter()
         parsed = parser.parse(case.answer, case.asked, case.context)
         latencies.append((time.perf_counter() - start) * 1000)
@@ -223,6 +235,11 @@ def evaluate(
             "p50": round(_percentile(model_latencies, 0.5), 2) if model_latencies else None,
             "p95": round(_percentile(model_latencies, 0.95), 2) if model_latencies else None,
         },
+        "prepared": prepare_question is not None,
+        "latency_prepare_ms": {
+            "p50": round(_percentile(prepare_latencies, 0.5), 2) if prepare_latencies else None,
+            "p95": round(_percentile(prepare_latencies, 0.95), 2) if prepare_latencies else None,
+        },
         "mean_log_prob_expected": round(sum(log_probs) / len(log_probs), 4),
     }
     if against_grounding:
@@ -297,6 +314,12 @@ def build_arg_parser() -> argparse.ArgumentParser:
         default=None,
         help="the parser adapter's folder for --parser lm|lm-only (default: the shipped one)",
     )
+    ap.add_argument(
+        "--no-prepare",
+        action="store_true",
+        help="do not prepare each question before timing its answer (the service does, while "
+        "the person answers): the parse then runs the whole prompt",
+    )
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -320,7 +343,9 @@ def main(argv: list[str] | None = None, parser: AnswerParser | None = None) -> i
         if parser is not None
         else make_parser(args.parser, args.threads, args.dtype, args.adapter)
     )
-    report, errors = evaluate(cases, chosen, progress=not args.no_progress)
+    report, errors = evaluate(
+        cases, chosen, progress=not args.no_progress, prepare=not args.no_prepare
+    )
     report["dataset"] = str(args.dataset)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
@@ -343,6 +368,9 @@ def main(argv: list[str] | None = None, parser: AnswerParser | None = None) -> i
         print(
             f"  the {ml['n']} parses that asked the model: p50 {ml['p50']} ms, p95 {ml['p95']} ms"
         )
+    if report["latency_prepare_ms"]["p50"] is not None:
+        pl = report["latency_prepare_ms"]
+        print(f"  preparing each question beforehand: p50 {pl['p50']} ms, p95 {pl['p95']} ms")
     if args.fail_under is not None and report["accuracy"] < args.fail_under:
         print(
             f"accuracy {report['accuracy']:.4f} is below --fail-under {args.fail_under}",

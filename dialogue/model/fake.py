@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from dialogue._errors import ModelError
 from dialogue.model.seam import Generation, cut_at_stop, validate_generate_args
 
-__all__ = ["ClassifyCall", "FakeLanguageModel", "GenerateCall", "ScoreCall"]
+__all__ = ["ClassifyCall", "FakeLanguageModel", "GenerateCall", "PrepareCall", "ScoreCall"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,6 +33,12 @@ class ClassifyCall:
     prefix: str
     segments: tuple[str, ...]
     choices: tuple[tuple[str, ...], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class PrepareCall:
+    prefix: str
+    text: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,7 +62,8 @@ class FakeLanguageModel:
 
     `generate` returns the `scripted` texts in turn (cycling), or echoes the prompt when none are
     given. Its "tokens" are characters: `max_new_tokens` cuts the text to that many, and each
-    costs a log-probability of -1. Every call is recorded in `calls`.
+    costs a log-probability of -1. `prepare` changes nothing. Every call is recorded in
+    `calls`.
     """
 
     def __init__(
@@ -70,7 +77,7 @@ class FakeLanguageModel:
         self._preferences = dict(preferences or {})
         self._scripted = itertools.cycle(tuple(scripted)) if scripted else None
         self._lock = threading.Lock()
-        self.calls: list[ScoreCall | ClassifyCall | GenerateCall] = []
+        self.calls: list[ScoreCall | ClassifyCall | PrepareCall | GenerateCall] = []
 
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
         with self._lock:
@@ -95,6 +102,10 @@ class FakeLanguageModel:
             total = top + math.log(sum(math.exp(r - top) for r in raw))
             rows.append([r - total for r in raw])
         return rows
+
+    def prepare(self, prefix: str, text: str) -> None:
+        with self._lock:
+            self.calls.append(PrepareCall(prefix, text))
 
     def generate(
         self,

@@ -15,7 +15,8 @@ from dialogue.model.seam import Generation, LanguageModel
 
 
 class PairedModel:
-    """`score` and `generate` on `base` (the wording copy); `classify` on `reader`."""
+    """`score` and `generate` on `base` (the wording copy); `classify` and `prepare` on
+    `reader`."""
 
     def __init__(self, base: LanguageModel, reader: LanguageModel) -> None:
         self.base = base
@@ -29,6 +30,9 @@ class PairedModel:
         self, prefix: str, segments: Sequence[str], choices: Sequence[Sequence[str]]
     ) -> list[list[float]]:
         return self.reader.classify(prefix, segments, choices)
+
+    def prepare(self, prefix: str, text: str) -> None:
+        self.reader.prepare(prefix, text)
 
     def generate(
         self,

@@ -44,7 +44,7 @@ from dialogue.model.seam import Generation, LanguageModel
 
 logger = logging.getLogger(__name__)
 
-CALLS = frozenset({"score", "classify", "generate"})
+CALLS = frozenset({"score", "classify", "prepare", "generate"})
 AUTHKEY_ENV = "CLARIFY_MODEL_AUTHKEY"
 
 
@@ -66,6 +66,9 @@ class _RemoteModel:
             "classify", prefix, list(segments), [list(c) for c in choices]
         )
         return rows
+
+    def prepare(self, prefix: str, text: str) -> None:
+        self._call("prepare", prefix, text)
 
     def generate(
         self,

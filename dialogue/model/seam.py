@@ -59,6 +59,12 @@ class LanguageModel(Protocol):
         """
         ...
 
+    def prepare(self, prefix: str, text: str) -> None:
+        """Work ahead of a `classify` call whose first segment will start with `text` (the
+        question, before its answer arrives). It changes no result, only how long the later
+        call takes: a backend may keep the keys and values of prefix + text, or do nothing."""
+        ...
+
     def generate(
         self,
         prefix: str,

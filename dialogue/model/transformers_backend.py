@@ -10,6 +10,13 @@ The prefix's last token is not cached: it is fed again at the head of every requ
 first continuation token always has a predecessor position whose hidden state we compute. In
 `score` the same trick applies to the prompt: the prompt minus its last token extends the
 prefix cache once, and each batch row starts with the prompt's last token.
+
+`prepare` runs a question's text on the prefix before its answer arrives and keeps the keys and
+values (a small LRU): a later `classify` on the same prefix reuses them up to the tokens its row
+shares with the prepared one, and runs the rest. Attention is causal, so the reused positions
+are the ones the whole row would compute, to float rounding; where the texts part (another
+question, or an answer whose first characters merge with the text's last token) only the shared
+tokens are reused, so a prepared call reads as an unprepared one whatever it was prepared for.
 """
 
 from __future__ import annotations
@@ -63,6 +70,8 @@ __all__ = [
 ]
 
 PREFIX_CACHE_SIZE = 8
+# Questions waiting for their answers, one per person typing: each keeps ~3 MB of keys and values.
+PREPARED_CACHE_SIZE = 16
 # The prompt's forward pass runs before any time check, so its length is the budget for it:
 # every prompt the service builds from a domain within its limits fits in far fewer tokens.
 MAX_PROMPT_TOKENS = 2_048
@@ -77,6 +86,15 @@ class _PrefixState:
     last_token: tuple[int, ...]  # () for an empty prefix, else the prefix's last token id
 
 
+@dataclass(frozen=True, slots=True)
+class _Prepared:
+    """Keys and values of a prefix's cache extended by `row` (the prefix's last token, then the
+    prepared text's tokens); the tensors are never written to."""
+
+    layers: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    row: tuple[int, ...]
+
+
 class TransformersModel:
     """SmolLM2 behind the `LanguageModel` protocol; one call at a time (a lock guards the model)."""
 
@@ -86,6 +104,7 @@ class TransformersModel:
         self._tokenizer = tokenizer
         self._lock = threading.Lock()
         self._prefixes: OrderedDict[str, _PrefixState] = OrderedDict()
+        self._prepared: OrderedDict[tuple[str, str], _Prepared] = OrderedDict()
         self._pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
         # Any special token (<|im_end|>, <|endoftext|>, <|im_start|>...) ends a generated turn.
         self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
@@ -143,19 +162,74 @@ class TransformersModel:
             row = [*state.last_token, *ids]
             if not marks:
                 return []
-            cache = self._fresh_cache(state)
-            if cache is None:
-                from transformers import DynamicCache
-
-                cache = DynamicCache()
-            out = self._model.model(input_ids=torch.tensor([row]), cache=cache)
-            offset = len(state.last_token)
-            hidden = out.last_hidden_state[0, [offset + m for m in marks]]
-            logits = self._model.lm_head(hidden).float()
+            reads = [len(state.last_token) + m for m in marks]
+            # Every read position is run: its hidden state is what the head reads.
+            start, cache = self._resume(prefix, state, row, reads[0])
+            out = self._model.model(input_ids=torch.tensor([row[start:]]), cache=cache)
+            hidden = out.last_hidden_state[0, [r - start for r in reads]]
+            # Only the choices' rows of the 49k-way head: they are normalised over the choices
+            # alone, so the other logits are never needed (and reading the whole head's weights
+            # cost a parse 20 ms on a 2-core CPU).
+            head = self._model.lm_head
             rows: list[list[float]] = []
-            for logit, picked in zip(logits, choice_ids, strict=True):
-                rows.append([float(x) for x in torch.log_softmax(logit[picked], dim=-1)])
+            for state_at, picked in zip(hidden, choice_ids, strict=True):
+                bias = head.bias[picked] if head.bias is not None else None
+                logit = torch.nn.functional.linear(state_at, head.weight[picked], bias).float()
+                rows.append([float(x) for x in torch.log_softmax(logit, dim=-1)])
             return rows
+
+    def prepare(self, prefix: str, text: str) -> None:
+        """Run `text` on the cached prefix and keep its keys and values for a later `classify`
+        whose first segment starts with it (see the module doc)."""
+        import torch
+
+        with self._lock, torch.inference_mode():
+            key = (prefix, text)
+            if key in self._prepared:
+                self._prepared.move_to_end(key)
+                return
+            state = self._prefix_state(prefix)
+            row = [*state.last_token, *_within_budget(self.encode(text))]
+            if not row:
+                return
+            cache = self._cache_over(state.layers, state.cached_len)
+            self._model.model(input_ids=torch.tensor([row]), cache=cache)
+            layers = tuple((layer.keys, layer.values) for layer in cache.layers)
+            self._prepared[key] = _Prepared(layers, tuple(row))
+            if len(self._prepared) > PREPARED_CACHE_SIZE:
+                self._prepared.popitem(last=False)
+
+    def _resume(
+        self, prefix: str, state: _PrefixState, row: list[int], first_read: int
+    ) -> tuple[int, Any]:
+        """Where to start running `row` on `prefix`, and the cache to run it on: past the
+        longest head it shares with a prepared row (at most up to `first_read`), else from its
+        start on the prefix's cache."""
+        best: tuple[tuple[str, str], _Prepared] | None = None
+        reuse = 0
+        for key, prepared in self._prepared.items():
+            if key[0] != prefix:
+                continue
+            shared = min(common_prefix_len([prepared.row, row]), first_read)
+            if shared > reuse:
+                best, reuse = (key, prepared), shared
+        if best is None:
+            return 0, self._cache_over(state.layers, state.cached_len)
+        self._prepared.move_to_end(best[0])
+        return reuse, self._cache_over(best[1].layers, state.cached_len + reuse)
+
+    @staticmethod
+    def _cache_over(layers: tuple[tuple[torch.Tensor, torch.Tensor], ...], length: int) -> Any:
+        """A new DynamicCache over the first `length` positions of `layers`, as views: the
+        forward pass appends by concatenation into new tensors (and `batch_repeat_interleave`
+        replaces them), so the stored tensors are never written to."""
+        from transformers import DynamicCache
+
+        if not layers or length == 0:
+            return DynamicCache()
+        return DynamicCache(
+            ddp_cache_data=[(k[:, :, :length], v[:, :, :length]) for k, v in layers]
+        )
 
     def _single_tokens(self, choices: Sequence[str]) -> list[int]:
         picked: list[int] = []
@@ -322,17 +396,8 @@ class TransformersModel:
         return state
 
     def _fresh_cache(self, state: _PrefixState) -> Any:
-        """A new DynamicCache over the prefix, or None for an empty one.
-
-        The forward pass appends to its cache by concatenation into new tensors (and
-        batch_repeat_interleave replaces them), so a new cache object per call leaves the stored
-        prefix tensors untouched.
-        """
-        if not state.layers:
-            return None
-        from transformers import DynamicCache
-
-        return DynamicCache(ddp_cache_data=list(state.layers))
+        """A new DynamicCache over the prefix, or None for an empty one (see `_cache_over`)."""
+        return self._cache_over(state.layers, state.cached_len) if state.layers else None
 
 
 class _Decoder:

@@ -87,6 +87,24 @@ def item_prompt(answer: str, asked: Asked, context: ParseContext) -> str:
     ).rstrip("\n")
 
 
+# Stands for the answer when the prompt is rendered before the answer is known: a character no
+# template writes and `_clean` keeps.
+_ANSWER_MARK = "\ue000"
+
+
+def item_context(asked: Asked, context: ParseContext) -> str:
+    """The head of every `item_prompt` for this question, whatever the answer: the object, the
+    question, and the answer line up to the answer (what `LanguageModel.prepare` can run while
+    the person is still answering)."""
+    prompt = item_prompt(_ANSWER_MARK, asked, context)
+    return prompt[: prompt.index(_ANSWER_MARK)]
+
+
+def prepare_checks(model: LanguageModel, asked: Asked, context: ParseContext) -> None:
+    """Let `model` run this question's part of the checks' prompt ahead of its answer."""
+    model.prepare(item_prefix(), item_context(asked, context))
+
+
 @cache
 def _check_text(item: str, label: str) -> str:
     return "\n" + render("parse_item.j2", item=item, label=label).strip()

@@ -26,7 +26,7 @@ from dialogue.model.seam import LanguageModel
 from dialogue.parsing._asked import Asked, ParseContext
 from dialogue.parsing._calibration import Calibration, load_calibration
 from dialogue.parsing._grounding import Grounding
-from dialogue.parsing._items import item_log_probs
+from dialogue.parsing._items import item_log_probs, prepare_checks
 from dialogue.parsing._parsers import CombinedParser
 
 ITEMS_CALIBRATION_FILE = "parse_calibration_items.json"
@@ -83,6 +83,12 @@ class ModelParser(CombinedParser):
         self, answer: str, asked: Asked, context: ParseContext
     ) -> tuple[float, ...]:
         return item_log_probs(self.model, answer, asked, context)
+
+    def prepare(self, asked: Asked, context: ParseContext) -> None:
+        """The model runs the question's part of the checks' prompt (object, question, the
+        answer line's start) while the person answers, so reading the answer runs only the
+        answer and the check lines (`LanguageModel.prepare`)."""
+        prepare_checks(self.model, asked, context)
 
     def needs_model(self, grounding: Grounding) -> bool:
         """The model reads what grounding does not decide alone, unless grounding found the

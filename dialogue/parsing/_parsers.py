@@ -57,6 +57,10 @@ class CombinedParser:
     def needs_model(self, grounding: Grounding) -> bool:
         raise NotImplementedError
 
+    def prepare(self, asked: Asked, context: ParseContext) -> None:
+        """Work the model can do on a question before its answer arrives: none, unless a parser
+        says what (the result of `parse` never depends on it)."""
+
     def parse(self, answer: str, asked: Asked, context: ParseContext) -> ParsedAnswer:
         if self.mode == "lm-only":
             lm = self.model_log_probs(answer, asked, context)

@@ -76,6 +76,7 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
             language = Language(
                 MeteredModel(model),
                 phrase_with_model=settings.phrase_with_model,
+                prepare_readings=settings.prepare_readings,
                 concurrency=settings.model_concurrency,
                 phrase_wait_s=settings.phrase_wait_s,
                 turn_budget_s=settings.turn_budget_s,

@@ -125,6 +125,13 @@ class MeteredModel:
         finally:
             MODEL_CALLS.labels(call="classify").observe(time.perf_counter() - started)
 
+    def prepare(self, prefix: str, text: str) -> None:
+        started = time.perf_counter()
+        try:
+            self.model.prepare(prefix, text)
+        finally:
+            MODEL_CALLS.labels(call="prepare").observe(time.perf_counter() - started)
+
     def generate(
         self,
         prefix: str,

@@ -47,6 +47,8 @@ class Settings(BaseSettings):
     # The model in its own process (start-up beside the service's, GIL and crashes apart).
     model_process: bool = True
     phrase_with_model: bool = True
+    # The model starts on a question's reading while the person answers (in its idle time).
+    prepare_readings: bool = True
     model_threads: int = Field(default=2, ge=1, le=64)
     # The model's precision: "auto" is bfloat16 on a CPU with fast bfloat16 products (AVX-512,
     # AMX) and float32 on one without (AVX2 only), where bfloat16 runs some 4 times slower.

@@ -152,6 +152,14 @@ def read_message(
 # ---------------------------------------------------------------- while a question is pending
 
 
+def pending_reading(domain: Domain, pending: PendingQuestion) -> tuple[Asked, ParseContext]:
+    """What a message is read against while `pending` waits for its answer: the question as the
+    parser sees it (in the words the person was asked), and its object."""
+    return asked_for(pending.question, domain, pending.text), _context(
+        domain, pending.question.object
+    )
+
+
 def _while_asked(
     session: Session,
     pending: PendingQuestion,
@@ -166,8 +174,7 @@ def _while_asked(
     correction = _correction_of_another(session, text, clean, question.object)
     if correction is not None:
         return correction
-    asked = asked_for(question, domain, pending.text)
-    context = _context(domain, question.object)
+    asked, context = pending_reading(domain, pending)
     unsure = vocabulary().unsure
     if tokens in unsure:  # the whole message: "not sure", "skip", "pass"
         return DialogueAct("unsure", text, object=question.object)

@@ -8,6 +8,7 @@ the model was not needed, was busy past the budget, or the budget was spent.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -32,6 +33,8 @@ from inference.evidence import Question
 
 ReadBy = Literal["grounding", "model"]
 T = TypeVar("T")
+
+logger = logging.getLogger(__name__)
 
 # The model's time to word a question (sampling stops there) and the least worth starting.
 PHRASE_TIME_S = 0.9
@@ -82,6 +85,7 @@ class Language:
         phrase_wait_s: float = 1.0,
         turn_budget_s: float = DEFAULT_TURN_BUDGET_S,
         parser: LMParser | ModelParser | None = None,
+        prepare_readings: bool = True,
     ) -> None:
         if phrase_wait_s < 0:
             raise ValueError(f"phrase_wait_s must be >= 0, got {phrase_wait_s!r}")
@@ -94,6 +98,7 @@ class Language:
         self.phrase_wait_s = phrase_wait_s
         self.phrase_with_model = phrase_with_model and model is not None
         self.turn_budget_s = turn_budget_s
+        self.prepare_readings = prepare_readings
         # The model reads every answer that grounding does not decide alone (`ModelParser`):
         # with the service's `PairedModel`, through the parser adapter's copy of the weights.
         self._parser: LMParser | ModelParser | None = (
@@ -193,6 +198,18 @@ class Language:
             return self._by_grounding(text, asked, context, reason, started, fallback=True)
         return Reading(parsed, "model", "grounding was unsure", time.monotonic() - started)
 
+    def prepare(self, asked: Asked, context: ParseContext) -> None:
+        """Let the model do its part of reading an answer to `asked` before the answer arrives
+        (`ModelParser.prepare`): in the background, and only when the model is free now, so it
+        never delays a turn; what a reading reads does not depend on it."""
+        parser = self._parser
+        if parser is None or not self.prepare_readings:
+            return
+        if not self._slots.acquire(blocking=False):
+            return
+        future = self._in_slot(lambda: parser.prepare(asked, context))
+        future.add_done_callback(_log_failure)
+
     def _in_slot(self, work: Callable[[], T]) -> Future[T]:
         """Run `work` on the model's own thread, releasing the slot (acquired by the caller)
         when it is done: a turn waits for it only within its budget, and a call that outlives
@@ -228,6 +245,13 @@ class Language:
     ) -> Reading:
         parsed = self._grounded.parse(text, asked, context)
         return Reading(parsed, "grounding", reason, time.monotonic() - started, fallback)
+
+
+def _log_failure(future: Future[None]) -> None:
+    """A failed preparation costs the next reading its head start, nothing more: logged."""
+    error = future.exception()
+    if error is not None:
+        logger.warning("preparing a reading failed: %s: %s", type(error).__name__, error)
 
 
 def _template(question: Question, domain: Domain, reason: str) -> PhrasedQuestion:

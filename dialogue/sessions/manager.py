@@ -36,6 +36,7 @@ from typing import Any, Protocol
 import anyio
 
 import inference as inf
+from dialogue.sessions.acts import pending_reading
 from dialogue.sessions.language import Language
 from dialogue.sessions.session import (
     Event,
@@ -354,6 +355,13 @@ class SessionManager:
                     continue
                 self._remember(turn.session, session_owner)
                 self.observer.turn_done(reads_text, turn.events)
+                pending = turn.session.pending
+                others = self._text_depth - int(reads_text)  # free text waiting for the model
+                if pending is not None and turn.events and others == 0:
+                    # The person reads the question now: the model starts on its reading. Not
+                    # while other messages wait for the model: there it would only delay them
+                    # (`evals.load_test --chat`, docs/parsing.md#reading-while-the-person-answers).
+                    language.prepare(*pending_reading(turn.session.domain, pending))
                 return body
             raise AssertionError("unreachable: the last attempt returns or raises")
 

@@ -16,7 +16,7 @@ import pytest
 from dialogue._errors import ModelError
 from dialogue.model import resolve_dtype
 from dialogue.model.seam import Generation, chatml
-from dialogue.model.transformers_backend import TransformersModel, load_model
+from dialogue.model.transformers_backend import TransformersModel, common_prefix_len, load_model
 
 pytestmark = pytest.mark.model
 
@@ -136,6 +136,71 @@ def test_classify_reads_each_mark_as_a_full_uncached_pass_does(fp32, prefix, seg
         for row, want in zip(got, expected, strict=True):
             assert row == pytest.approx(want, abs=1e-4)
             assert sum(math.exp(x) for x in row) == pytest.approx(1.0)
+
+
+PREPARED_PREFIX = "Read the answer, then answer each check with yes or no.\n"
+HEAD = 'Object: red mug\nQuestion: Which of these mattered: colour, size?\nAnswer: "'
+CHECKS = ["\ncolour mattered?", "\nsize mattered?", "\nAnswers the question?"]
+YES_NO = [(" yes", " no")] * 3
+
+
+def _tokens_run(model: TransformersModel, call: Any) -> tuple[Any, list[int]]:
+    """`call()`'s result, and how many tokens each forward pass of the decoder ran."""
+    lengths: list[int] = []
+
+    def count(module: Any, args: Any, kwargs: Any) -> None:
+        lengths.append(int(kwargs["input_ids"].shape[1]))
+
+    handle = model.hf_model.model.register_forward_pre_hook(count, with_kwargs=True)
+    try:
+        return call(), lengths
+    finally:
+        handle.remove()
+
+
+@pytest.mark.parametrize(
+    ("answer", "prepared"),
+    [
+        ("the colour", HEAD),  # the whole head is reused
+        ("'colour', mostly", HEAD),  # the answer's quote merges into the head's last token
+        ("the colour", 'Object: blue plate\nQuestion: Where should it go?\nAnswer: "'),
+        ("the colour", HEAD + "the colour"),  # prepared past the first read: stops before it
+    ],
+)
+def test_a_prepared_question_reads_as_an_unprepared_one(fp32, answer, prepared):
+    segments = [HEAD + answer + '"', *CHECKS]
+    choices = [(), *YES_NO]
+    expected = reference_classify(fp32, PREPARED_PREFIX, segments, choices)
+    fp32._prepared.clear()  # nothing prepared by the cases before
+    fp32.classify(PREPARED_PREFIX, segments, choices)  # the prefix is cached by now
+    _, unprepared = _tokens_run(fp32, lambda: fp32.classify(PREPARED_PREFIX, segments, choices))
+    fp32.prepare(PREPARED_PREFIX, prepared)
+    got, run = _tokens_run(fp32, lambda: fp32.classify(PREPARED_PREFIX, segments, choices))
+    for row, want in zip(got, expected, strict=True):
+        assert row == pytest.approx(want, abs=1e-4)
+    last = fp32.encode(PREPARED_PREFIX)[-1:]
+    row_ids = last + [i for segment in segments for i in fp32.encode(segment)]
+    shared = common_prefix_len([row_ids, last + fp32.encode(prepared)])
+    # The first check's last token is read: it is always run.
+    first_read = len(last + fp32.encode(segments[0]) + fp32.encode(segments[1])) - 1
+    assert unprepared == [len(row_ids)]
+    assert run == [len(row_ids) - min(shared, first_read)]
+    assert run[0] < unprepared[0]
+
+
+def test_prepared_questions_are_kept_in_a_small_lru(fp32, monkeypatch):
+    import dialogue.model.transformers_backend as backend
+
+    monkeypatch.setattr(backend, "PREPARED_CACHE_SIZE", 2)
+    fp32._prepared.clear()
+    heads = [HEAD.replace("red", colour) for colour in ("green", "grey", "pink")]
+    for head in heads:
+        fp32.prepare(PREPARED_PREFIX, head)
+    assert [text for _, text in fp32._prepared] == heads[1:]
+    fp32.prepare(PREPARED_PREFIX, heads[1])  # prepared again: the most recent, nothing run
+    assert [text for _, text in fp32._prepared] == [heads[2], heads[1]]
+    fp32.prepare(PREPARED_PREFIX, "")  # the prefix alone
+    assert len(fp32._prepared) == 2
 
 
 def test_classify_refuses_a_choice_of_several_tokens_and_mismatched_lists(default):

@@ -899,6 +899,9 @@ class ScoredStub:
     ) -> list[list[float]]:
         raise NotImplementedError
 
+    def prepare(self, prefix: str, text: str) -> None:
+        raise NotImplementedError
+
     def generate(
         self,
         prefix: str,

@@ -46,6 +46,9 @@ class Counted:
         self.reads += 1
         return self.inner.classify(prefix, segments, choices)
 
+    def prepare(self, prefix: str, text: str) -> None:
+        self.inner.prepare(prefix, text)
+
     def generate(self, prefix: str, prompt: str, **kwargs: Any) -> Any:
         return self.inner.generate(prefix, prompt, **kwargs)
 

@@ -154,3 +154,24 @@ def test_a_model_call_that_outlives_the_budget_is_not_waited_for():
     assert waited < 1.0  # not the 30 s the held call would take
     model.release.set()
     assert language.read(UNSURE, ASKED, CONTEXT).by == "model"
+
+
+def test_a_question_is_prepared_in_the_background_and_only_when_the_model_is_free():
+    from dialogue.model.fake import PrepareCall
+
+    model = HeldModel()
+    language = Language(model, turn_budget_s=5.0)
+    holder = threading.Thread(target=language.read, args=(UNSURE, ASKED, CONTEXT))
+    holder.start()
+    try:
+        assert model.entered.wait(timeout=10)
+        started = time.monotonic()
+        language.prepare(ASKED, CONTEXT)  # the model is busy: not queued behind it
+        assert time.monotonic() - started < 0.5
+    finally:
+        model.release.set()
+        holder.join(timeout=30)
+    assert not any(isinstance(c, PrepareCall) for c in model.calls)
+    language.prepare(ASKED, CONTEXT)  # free now: runs on the model's thread
+    language._pool.shutdown(wait=True)
+    assert sum(isinstance(c, PrepareCall) for c in model.calls) == 1
