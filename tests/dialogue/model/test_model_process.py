@@ -68,6 +68,8 @@ def test_answers_are_the_in_process_model_s(fake_process):
     assert fake_process.generate("p", "hello world", **kwargs) == local.generate(
         "p", "hello world", **kwargs
     )
+    # `prepare` is a call the child answers (an unknown one comes back as a ModelError)
+    assert fake_process.prepare("p", "Object: cup\nAnswer: ") is None
 
 
 def test_an_error_in_the_child_comes_back_and_the_child_goes_on(fake_process):

@@ -161,16 +161,13 @@ def test_a_question_is_prepared_in_the_background_and_only_when_the_model_is_fre
 
     model = HeldModel()
     language = Language(model, turn_budget_s=5.0)
-    holder = threading.Thread(target=language.read, args=(UNSURE, ASKED, CONTEXT))
-    holder.start()
-    try:
-        assert model.entered.wait(timeout=10)
+
+    def prepare_while_held() -> float:
         started = time.monotonic()
         language.prepare(ASKED, CONTEXT)  # the model is busy: not queued behind it
-        assert time.monotonic() - started < 0.5
-    finally:
-        model.release.set()
-        holder.join(timeout=30)
+        return time.monotonic() - started
+
+    assert held(language, model, prepare_while_held) < 0.5
     assert not any(isinstance(c, PrepareCall) for c in model.calls)
     language.prepare(ASKED, CONTEXT)  # free now: runs on the model's thread
     language._pool.shutdown(wait=True)
