@@ -90,7 +90,7 @@ def _label_text(label: dict[str, Any]) -> str:
     return "unclear"
 
 
-def _percentile(values: Sequence[float], q: float) -> float:
+def percentile(values: Sequence[float], q: float) -> float:
     ordered = sorted(values)
     if not ordered:
         return 0.0
@@ -226,19 +226,19 @@ def evaluate(
         "per_feature": per_feature,
         "confusion": {e: dict(sorted(p.items())) for e, p in sorted(confusion.items())},
         "latency_ms": {
-            "p50": round(_percentile(latencies, 0.5), 2),
-            "p95": round(_percentile(latencies, 0.95), 2),
+            "p50": round(percentile(latencies, 0.5), 2),
+            "p95": round(percentile(latencies, 0.95), 2),
             "mean": round(sum(latencies) / len(latencies), 2),
         },
         "latency_model_ms": {
             "n": len(model_latencies),
-            "p50": round(_percentile(model_latencies, 0.5), 2) if model_latencies else None,
-            "p95": round(_percentile(model_latencies, 0.95), 2) if model_latencies else None,
+            "p50": round(percentile(model_latencies, 0.5), 2) if model_latencies else None,
+            "p95": round(percentile(model_latencies, 0.95), 2) if model_latencies else None,
         },
         "prepared": prepare_question is not None,
         "latency_prepare_ms": {
-            "p50": round(_percentile(prepare_latencies, 0.5), 2) if prepare_latencies else None,
-            "p95": round(_percentile(prepare_latencies, 0.95), 2) if prepare_latencies else None,
+            "p50": round(percentile(prepare_latencies, 0.5), 2) if prepare_latencies else None,
+            "p95": round(percentile(prepare_latencies, 0.95), 2) if prepare_latencies else None,
         },
         "mean_log_prob_expected": round(sum(log_probs) / len(log_probs), 4),
     }

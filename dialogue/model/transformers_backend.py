@@ -199,6 +199,12 @@ class TransformersModel:
             if len(self._prepared) > PREPARED_CACHE_SIZE:
                 self._prepared.popitem(last=False)
 
+    def forget_prepared(self) -> None:
+        """Drop every prepared question (a later `classify` runs its whole row): for measuring
+        what preparing saves."""
+        with self._lock:
+            self._prepared.clear()
+
     def _resume(
         self, prefix: str, state: _PrefixState, row: list[int], first_read: int
     ) -> tuple[int, Any]:

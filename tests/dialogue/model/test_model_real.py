@@ -171,7 +171,7 @@ def test_a_prepared_question_reads_as_an_unprepared_one(fp32, answer, prepared):
     segments = [HEAD + answer + '"', *CHECKS]
     choices = [(), *YES_NO]
     expected = reference_classify(fp32, PREPARED_PREFIX, segments, choices)
-    fp32._prepared.clear()  # nothing prepared by the cases before
+    fp32.forget_prepared()  # nothing prepared by the cases before
     fp32.classify(PREPARED_PREFIX, segments, choices)  # the prefix is cached by now
     _, unprepared = _tokens_run(fp32, lambda: fp32.classify(PREPARED_PREFIX, segments, choices))
     fp32.prepare(PREPARED_PREFIX, prepared)
@@ -192,7 +192,7 @@ def test_prepared_questions_are_kept_in_a_small_lru(fp32, monkeypatch):
     import dialogue.model.transformers_backend as backend
 
     monkeypatch.setattr(backend, "PREPARED_CACHE_SIZE", 2)
-    fp32._prepared.clear()
+    fp32.forget_prepared()
     heads = [HEAD.replace("red", colour) for colour in ("green", "grey", "pink")]
     for head in heads:
         fp32.prepare(PREPARED_PREFIX, head)
