@@ -25,9 +25,7 @@ import logging
 import threading
 import time
 import warnings
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +35,14 @@ from dialogue.model._adapters import (
     merged_copy,
     parser_adapter_dir,
     phrasing_adapter_dir,
+)
+from dialogue.model._kv_cache import (
+    Layers,
+    Lru,
+    PrefixState,
+    PreparedRow,
+    cache_over,
+    layers_of,
 )
 from dialogue.model._loading import (
     collector_paused,
@@ -51,8 +57,6 @@ from dialogue.model.weights import ensure_converted
 
 if TYPE_CHECKING:
     import os
-
-    import torch
 
     from dialogue.model.paired import PairedModel
 
@@ -77,24 +81,6 @@ PREPARED_CACHE_SIZE = 16
 MAX_PROMPT_TOKENS = 2_048
 
 
-@dataclass(frozen=True, slots=True)
-class _PrefixState:
-    """Keys and values of the prefix minus its last token; the tensors are never written to."""
-
-    layers: tuple[tuple[torch.Tensor, torch.Tensor], ...]
-    cached_len: int
-    last_token: tuple[int, ...]  # () for an empty prefix, else the prefix's last token id
-
-
-@dataclass(frozen=True, slots=True)
-class _Prepared:
-    """Keys and values of a prefix's cache extended by `row` (the prefix's last token, then the
-    prepared text's tokens); the tensors are never written to."""
-
-    layers: tuple[tuple[torch.Tensor, torch.Tensor], ...]
-    row: tuple[int, ...]
-
-
 class TransformersModel:
     """SmolLM2 behind the `LanguageModel` protocol; one call at a time (a lock guards the model)."""
 
@@ -103,8 +89,8 @@ class TransformersModel:
         self._model = model
         self._tokenizer = tokenizer
         self._lock = threading.Lock()
-        self._prefixes: OrderedDict[str, _PrefixState] = OrderedDict()
-        self._prepared: OrderedDict[tuple[str, str], _Prepared] = OrderedDict()
+        self._prefixes: Lru[str, PrefixState] = Lru(PREFIX_CACHE_SIZE)
+        self._prepared: Lru[tuple[str, str], PreparedRow] = Lru(PREPARED_CACHE_SIZE)
         self._pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
         # Any special token (<|im_end|>, <|endoftext|>, <|im_start|>...) ends a generated turn.
         self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
@@ -185,19 +171,14 @@ class TransformersModel:
 
         with self._lock, torch.inference_mode():
             key = (prefix, text)
-            if key in self._prepared:
-                self._prepared.move_to_end(key)
+            if self._prepared.get(key) is not None:
                 return
             state = self._prefix_state(prefix)
             row = [*state.last_token, *_within_budget(self.encode(text))]
             if not row:
                 return
-            cache = self._cache_over(state.layers, state.cached_len)
-            self._model.model(input_ids=torch.tensor([row]), cache=cache)
-            layers = tuple((layer.keys, layer.values) for layer in cache.layers)
-            self._prepared[key] = _Prepared(layers, tuple(row))
-            if len(self._prepared) > PREPARED_CACHE_SIZE:
-                self._prepared.popitem(last=False)
+            cache, _ = self._run_on_prefix(state, row)
+            self._prepared.put(key, PreparedRow(layers_of(cache), tuple(row)))
 
     def forget_prepared(self) -> None:
         """Drop every prepared question (a later `classify` runs its whole row): for measuring
@@ -206,12 +187,12 @@ class TransformersModel:
             self._prepared.clear()
 
     def _resume(
-        self, prefix: str, state: _PrefixState, row: list[int], first_read: int
+        self, prefix: str, state: PrefixState, row: list[int], first_read: int
     ) -> tuple[int, Any]:
         """Where to start running `row` on `prefix`, and the cache to run it on: past the
         longest head it shares with a prepared row (at most up to `first_read`), else from its
         start on the prefix's cache."""
-        best: tuple[tuple[str, str], _Prepared] | None = None
+        best: tuple[tuple[str, str], PreparedRow] | None = None
         reuse = 0
         for key, prepared in self._prepared.items():
             if key[0] != prefix:
@@ -220,22 +201,9 @@ class TransformersModel:
             if shared > reuse:
                 best, reuse = (key, prepared), shared
         if best is None:
-            return 0, self._cache_over(state.layers, state.cached_len)
-        self._prepared.move_to_end(best[0])
-        return reuse, self._cache_over(best[1].layers, state.cached_len + reuse)
-
-    @staticmethod
-    def _cache_over(layers: tuple[tuple[torch.Tensor, torch.Tensor], ...], length: int) -> Any:
-        """A new DynamicCache over the first `length` positions of `layers`, as views: the
-        forward pass appends by concatenation into new tensors (and `batch_repeat_interleave`
-        replaces them), so the stored tensors are never written to."""
-        from transformers import DynamicCache
-
-        if not layers or length == 0:
-            return DynamicCache()
-        return DynamicCache(
-            ddp_cache_data=[(k[:, :, :length], v[:, :, :length]) for k, v in layers]
-        )
+            return 0, cache_over(state.layers, state.cached_len)
+        self._prepared.get(best[0])  # the most recent now
+        return reuse, cache_over(best[1].layers, state.cached_len + reuse)
 
     def _single_tokens(self, choices: Sequence[str]) -> list[int]:
         picked: list[int] = []
@@ -275,19 +243,16 @@ class TransformersModel:
         totals.index_add_(0, torch.tensor(batch_idx), picked.double())
         return [float(t) for t in totals]
 
-    def _run_on_prefix(self, state: _PrefixState, ids: list[int]) -> tuple[Any, Any]:
+    def _run_on_prefix(self, state: PrefixState, ids: list[int]) -> tuple[Any, Any]:
         """Run `ids` (batch 1) on a new copy of the prefix cache: (cache, last hidden state).
 
         The cache is None when both are empty; the hidden state is None when `ids` is.
         """
         import torch
-        from transformers import DynamicCache
 
-        cache = self._fresh_cache(state)
         if not ids:
-            return cache, None
-        if cache is None:
-            cache = DynamicCache()
+            return (cache_over(state.layers, state.cached_len) if state.layers else None), None
+        cache = cache_over(state.layers, state.cached_len)
         out = self._model.model(input_ids=torch.tensor([ids]), cache=cache)
         return cache, out.last_hidden_state[:, -1]
 
@@ -379,31 +344,19 @@ class TransformersModel:
         """Text of token ids, special tokens dropped."""
         return str(self._tokenizer.decode(list(ids), skip_special_tokens=True))
 
-    def _prefix_state(self, prefix: str) -> _PrefixState:
+    def _prefix_state(self, prefix: str) -> PrefixState:
         """The prefix's cached state, computed on first use; a small LRU keyed by its text."""
-        import torch
-
         state = self._prefixes.get(prefix)
         if state is not None:
-            self._prefixes.move_to_end(prefix)
             return state
         ids = self.encode(prefix)
-        layers: tuple[tuple[torch.Tensor, torch.Tensor], ...] = ()
+        layers: Layers = ()
         if len(ids) > 1:
-            from transformers import DynamicCache
-
-            cache: Any = DynamicCache()  # transformers' layer union types are too wide to use
-            self._model.model(input_ids=torch.tensor([ids[:-1]]), cache=cache)
-            layers = tuple((layer.keys, layer.values) for layer in cache.layers)
-        state = _PrefixState(layers, max(len(ids) - 1, 0), tuple(ids[-1:]))
-        self._prefixes[prefix] = state
-        if len(self._prefixes) > PREFIX_CACHE_SIZE:
-            self._prefixes.popitem(last=False)
+            cache, _ = self._run_on_prefix(PrefixState((), 0, ()), ids[:-1])
+            layers = layers_of(cache)
+        state = PrefixState(layers, max(len(ids) - 1, 0), tuple(ids[-1:]))
+        self._prefixes.put(prefix, state)
         return state
-
-    def _fresh_cache(self, state: _PrefixState) -> Any:
-        """A new DynamicCache over the prefix, or None for an empty one (see `_cache_over`)."""
-        return self._cache_over(state.layers, state.cached_len) if state.layers else None
 
 
 class _Decoder:

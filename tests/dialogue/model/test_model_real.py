@@ -189,16 +189,17 @@ def test_a_prepared_question_reads_as_an_unprepared_one(fp32, answer, prepared):
 
 
 def test_prepared_questions_are_kept_in_a_small_lru(fp32, monkeypatch):
-    import dialogue.model.transformers_backend as backend
+    from dialogue.model._kv_cache import Lru
 
-    monkeypatch.setattr(backend, "PREPARED_CACHE_SIZE", 2)
-    fp32.forget_prepared()
+    monkeypatch.setattr(fp32, "_prepared", Lru(2))
     heads = [HEAD.replace("red", colour) for colour in ("green", "grey", "pink")]
     for head in heads:
         fp32.prepare(PREPARED_PREFIX, head)
-    assert [text for _, text in fp32._prepared] == heads[1:]
-    fp32.prepare(PREPARED_PREFIX, heads[1])  # prepared again: the most recent, nothing run
-    assert [text for _, text in fp32._prepared] == [heads[2], heads[1]]
+    assert [text for _, text in fp32._prepared.keys()] == heads[1:]
+    # prepared again: the most recent, nothing run
+    _, run = _tokens_run(fp32, lambda: fp32.prepare(PREPARED_PREFIX, heads[1]))
+    assert run == []
+    assert [text for _, text in fp32._prepared.keys()] == [heads[2], heads[1]]
     fp32.prepare(PREPARED_PREFIX, "")  # the prefix alone
     assert len(fp32._prepared) == 2
 
