@@ -188,7 +188,7 @@ def _chat(args: argparse.Namespace) -> int:
     if args.no_model:
         language = Language(None)
     else:
-        from dialogue.model.transformers_backend import load_serving_model
+        from dialogue.model.torch_backend import load_serving_model
 
         print("loading the language model...", flush=True)
         language = Language(load_serving_model())

@@ -20,7 +20,7 @@ from typing import Any
 
 from dialogue.model import weights
 from dialogue.model.seam import chatml
-from dialogue.model.transformers_backend import TransformersModel, load_model
+from dialogue.model.torch_backend import TorchModel, load_model
 
 OPTIONS: dict[str, dict[str, Any]] = {
     "float32": {"dtype": "float32"},
@@ -82,18 +82,20 @@ def cold_conversion_s() -> float:
         return time.perf_counter() - started
 
 
-def timings(model: TransformersModel, runs: int) -> dict[str, float]:
+def timings(model: TorchModel, runs: int) -> dict[str, float]:
     import torch
-    from transformers import DynamicCache
 
-    hf = model.hf_model
+    from dialogue.model._kv_cache import KvCache
+
+    hf = model.module
     ids = torch.tensor([model.encode(PROMPT)])
 
     def forward() -> Any:
         with torch.inference_mode():
-            out = hf.model(input_ids=ids, cache=DynamicCache())
+            cache = KvCache()
+            out = hf.model(input_ids=ids, cache=cache)
             hf.lm_head(out.last_hidden_state[:, -1])
-            return out.cache
+            return cache
 
     cache = forward()
 
@@ -101,7 +103,7 @@ def timings(model: TransformersModel, runs: int) -> dict[str, float]:
         with torch.inference_mode():
             out = hf.model(input_ids=ids[:, -1:], cache=cache)
             hf.lm_head(out.last_hidden_state[:, -1])
-        cache.crop(-1)  # back to the prompt, so every step sees the same length
+        cache.crop(1)  # back to the prompt, so every step sees the same length
 
     model.score(PREFIX, PROMPT, CANDIDATES)  # the prefix is cached from here on
     return {
@@ -111,7 +113,7 @@ def timings(model: TransformersModel, runs: int) -> dict[str, float]:
     }
 
 
-def agreement(model: TransformersModel, exact: list[list[float]]) -> tuple[float, bool]:
+def agreement(model: TorchModel, exact: list[list[float]]) -> tuple[float, bool]:
     """The largest score difference from float32, and whether every ranking is the same."""
     worst, same = 0.0, True
     for (prefix, prompt, candidates), reference in zip(RANKING, exact, strict=True):

@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="write the JSON report here")
     args = parser.parse_args(argv)
 
-    from dialogue.model.transformers_backend import load_model, phrasing_adapter_dir
+    from dialogue.model.torch_backend import load_model, phrasing_adapter_dir
 
     adapter = None if args.base else (args.adapter or phrasing_adapter_dir())
     model = load_model(

@@ -5,7 +5,7 @@
 For each eval set, every answer the shipped parser reads with the model (grounding does not
 decide it alone) is read twice: once with its question prepared just before, as the service does
 while the person answers (`ModelParser.prepare`, untimed), and once with nothing prepared
-(`TransformersModel.forget_prepared`). The order alternates from one answer to the next, so a
+(`TorchModel.forget_prepared`). The order alternates from one answer to the next, so a
 drift in the machine's speed falls on both alike. Prints, per set, the p50 and p95 of each, and
 how many of the readings are the same.
 """
@@ -16,7 +16,7 @@ import argparse
 import time
 from pathlib import Path
 
-from dialogue.model.transformers_backend import load_model, parser_adapter_dir
+from dialogue.model.torch_backend import load_model, parser_adapter_dir
 from dialogue.parsing import ModelParser, ParsedAnswer, ground
 from dialogue.parsing.cases import EvalCase, load_cases
 from evals.parse_eval import percentile

@@ -8,7 +8,8 @@ weights already cached on disk (the first run converts them if the cache is empt
 reported and left out of the medians). It polls `/ready/database`, then sends a session and one
 structured turn (which need no model), then polls `/ready`. Then one more fresh process times
 the stages of loading the model in order: Python and the service's own imports, `import
-torch`, transformers' Llama modelling code, and reading tokenizer and weights.
+torch`, the model backend's own imports, and reading the tokenizer and the two adapted copies of
+the weights (and says whether transformers was imported: serving needs it only to convert).
 """
 
 from __future__ import annotations
@@ -26,20 +27,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Runs in a fresh interpreter so that nothing is imported yet; prints one JSON line.
 STAGES = """
-import json, time
+import json, sys, time
 t0 = time.perf_counter()
 import dialogue.service.app
 t1 = time.perf_counter()
 import torch
 t2 = time.perf_counter()
-import transformers.models.llama.modeling_llama
-from transformers import AutoModelForCausalLM, PreTrainedTokenizerFast
+from dialogue.model.torch_backend import load_serving_model
 t3 = time.perf_counter()
-from dialogue.model.transformers_backend import load_model
-load_model()
+load_serving_model()
 t4 = time.perf_counter()
 print(json.dumps({"service imports": t1 - t0, "import torch": t2 - t1,
-                  "transformers Llama modelling": t3 - t2, "tokenizer and weights": t4 - t3}))
+                  "the backend's own imports": t3 - t2,
+                  "tokenizer and the two adapted copies": t4 - t3,
+                  "transformers imported": "transformers" in sys.modules}))
 """
 
 
@@ -107,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         [sys.executable, "-c", STAGES], cwd=ROOT, capture_output=True, text=True, check=True
     )
     stages = json.loads(out.stdout.strip().splitlines()[-1])
+    imported = stages.pop("transformers imported")
     print("stages in one fresh process: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()))
+    print(f"transformers imported: {imported}")
     return 0
 
 

@@ -61,7 +61,7 @@ def make_parser(
         from evals.baselines import SubstringParser
 
         return SubstringParser()
-    from dialogue.model.transformers_backend import load_model, parser_adapter_dir
+    from dialogue.model.torch_backend import load_model, parser_adapter_dir
 
     if name in ("lm", "lm-only"):
         from dialogue.parsing import ModelParser

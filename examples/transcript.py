@@ -55,7 +55,7 @@ def main() -> None:
     parser.add_argument("--domain", default="dishwasher")
     parser.add_argument("--true", default="by material and type")
     args = parser.parse_args()
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     domain = inf.load_domain(args.domain)
     tree = next(t for t in domain.hypotheses.trees if t.name == args.true)  # type: ignore[union-attr]

@@ -4,7 +4,8 @@ Everything above this package talks to a model through `LanguageModel` (score co
 generate text). The backends live in their own modules, imported where they are used, so that
 importing this package never loads torch:
 
-- `dialogue.model.transformers_backend`: SmolLM2 in this process, via transformers;
+- `dialogue.model.torch_backend`: SmolLM2 in this process, in torch (transformers only converts
+  the GGUF file, once);
 - `dialogue.model.process`: the same model in a child process behind a socket;
 - `dialogue.model.weights`: finding the GGUF weights and the converted-copy cache;
 - `dialogue.model.fake`: a deterministic test double (`FakeLanguageModel`);

@@ -86,8 +86,8 @@ def _prune_merges(folder: Path, keep: int) -> None:
         logger.info("removed the saved merge %s (not used lately)", stale)
 
 
-def merge_adapter(hf_model: Any, directory: Path) -> None:
-    """Merge a LoRA adapter into `hf_model` in place: W += (alpha / r) * B @ A per module.
+def merge_adapter(module: Any, directory: Path) -> None:
+    """Merge a LoRA adapter into `module` in place: W += (alpha / r) * B @ A per module.
 
     The adapter file must match the sha256 its manifest records. The sum is formed in float32 and
     rounded once to the weight's dtype (the same as merging in float32, then casting).
@@ -97,7 +97,7 @@ def merge_adapter(hf_model: Any, directory: Path) -> None:
 
     path, data, scale, _ = _read_adapter(directory)
     tensors = load_tensors(data)
-    modules = dict(hf_model.named_modules())
+    modules = dict(module.named_modules())
     merged = 0
     with torch.no_grad():
         for key, a in tensors.items():

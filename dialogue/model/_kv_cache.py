@@ -1,10 +1,10 @@
-"""What `TransformersModel` keeps between calls: keys and values, never written to once stored.
+"""What `TorchModel` keeps between calls: keys and values, never written to once stored.
 
 Two kinds, each in a small LRU (`Lru`): a prefix's (the instructions, minus their last token:
 `PrefixState`) and a prepared question's (the prefix's cache extended by the question's tokens:
-`PreparedRow`). A call runs on a new `DynamicCache` made of views of them (`cache_over`): the
-forward pass appends by concatenation into new tensors (and `batch_repeat_interleave` replaces
-them), so the stored tensors stay as they were.
+`PreparedRow`). A call runs on a new `KvCache` made of views of them (`cache_over`): the
+forward pass appends by concatenation into new tensors (and `repeat_batch` replaces them), so
+the stored tensors stay as they were.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from collections.abc import Hashable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 if TYPE_CHECKING:
     import torch
@@ -76,16 +76,66 @@ class Lru(Generic[K, V]):
         return len(self._entries)
 
 
-def cache_over(layers: Layers, length: int) -> Any:
-    """A new DynamicCache over the first `length` positions of `layers`, as views (empty for no
+class KvCache:
+    """The keys and values of one forward pass's positions so far, per layer, each (batch,
+    key/value heads, positions, head width). A layer's update concatenates into new tensors, so
+    the tensors a cache was made over are never written to."""
+
+    def __init__(self, layers: Layers = ()) -> None:
+        self._layers: list[tuple[torch.Tensor, torch.Tensor]] = list(layers)
+
+    @property
+    def layers(self) -> Layers:
+        return tuple(self._layers)
+
+    def seq_length(self) -> int:
+        return int(self._layers[0][0].shape[2]) if self._layers else 0
+
+    def update(
+        self, index: int, keys: torch.Tensor, values: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Append a layer's new keys and values; return all of that layer's."""
+        import torch
+
+        if index == len(self._layers):
+            self._layers.append((keys, values))
+        elif index < len(self._layers):
+            old_keys, old_values = self._layers[index]
+            self._layers[index] = (
+                torch.cat((old_keys, keys), dim=2),
+                torch.cat((old_values, values), dim=2),
+            )
+        else:
+            raise IndexError(f"layer {index} updated before layer {len(self._layers)}")
+        return self._layers[index]
+
+    def crop(self, drop: int) -> None:
+        """Drop the last `drop` positions of every layer."""
+        if drop < 0:
+            raise ValueError(f"cannot drop {drop} positions")
+        keep = self.seq_length() - drop
+        self._layers = [(k[:, :, :keep], v[:, :, :keep]) for k, v in self._layers]
+
+    def repeat_batch(self, times: int) -> None:
+        """Each batch row repeated `times` times in place (row 0 `times` times, then row 1...)."""
+        self._layers = [
+            (k.repeat_interleave(times, dim=0), v.repeat_interleave(times, dim=0))
+            for k, v in self._layers
+        ]
+
+    def select_batch(self, rows: torch.Tensor) -> None:
+        """Keep only the batch rows `rows`, in that order."""
+        self._layers = [(k[rows], v[rows]) for k, v in self._layers]
+
+
+def cache_over(layers: Layers, length: int) -> KvCache:
+    """A new cache over the first `length` positions of `layers`, as views (empty for no
     layers or no length)."""
-    from transformers import DynamicCache
-
     if not layers or length == 0:
-        return DynamicCache()
-    return DynamicCache(ddp_cache_data=[(k[:, :, :length], v[:, :, :length]) for k, v in layers])
+        return KvCache()
+    return KvCache(tuple((k[:, :, :length], v[:, :, :length]) for k, v in layers))
 
 
-def layers_of(cache: Any) -> Layers:
+def layers_of(cache: KvCache) -> Layers:
     """The keys and values a forward pass left in `cache`, to keep."""
-    return tuple((layer.keys, layer.values) for layer in cache.layers)
+    return cache.layers

@@ -1,5 +1,5 @@
-"""Reading the converted weights: the tokenizer, a bfloat16 copy made once, and a model from a
-saved folder, with the cyclic collector paused while the objects of a load arrive."""
+"""Reading the converted weights: a bfloat16 copy made once, and a model from a saved folder, with
+the cyclic collector paused while the objects of a load arrive."""
 
 from __future__ import annotations
 
@@ -9,10 +9,13 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dialogue._errors import ModelError
 from dialogue.model._precision import Precision
+
+if TYPE_CHECKING:
+    from dialogue.model._llama import LlamaForCausalLM
 
 
 def saved_once(target: Path, build: Callable[[], Any]) -> Path:
@@ -39,15 +42,7 @@ def saved_once(target: Path, build: Callable[[], Any]) -> Path:
 def _bfloat16_copy(directory: Path) -> Path:
     """A bfloat16 copy of the converted weights beside them (half the bytes to read at start-up),
     written once, the first time bfloat16 is asked for."""
-    import torch
-    from transformers import AutoModelForCausalLM
-
-    return saved_once(
-        directory / "bfloat16",
-        lambda: AutoModelForCausalLM.from_pretrained(
-            directory, local_files_only=True, dtype=torch.bfloat16
-        ),
-    )
+    return saved_once(directory / "bfloat16", lambda: read_weights(directory, "bfloat16"))
 
 
 @contextlib.contextmanager
@@ -64,17 +59,6 @@ def collector_paused() -> Iterator[None]:
             gc.enable()
 
 
-def read_tokenizer(directory: Path) -> Any:
-    from transformers import PreTrainedTokenizerFast
-
-    try:
-        # The fast tokenizer class directly: AutoTokenizer's class resolution costs about a second
-        # of start-up for the same object.
-        return PreTrainedTokenizerFast.from_pretrained(directory, local_files_only=True)
-    except (OSError, ValueError) as exc:
-        raise ModelError(f"could not load the tokenizer from {directory}: {exc}") from exc
-
-
 def weights_dir_for(directory: Path, dtype: Precision) -> Path:
     """The folder of the converted weights in `dtype` (a bfloat16 copy is made once)."""
     try:
@@ -83,16 +67,10 @@ def weights_dir_for(directory: Path, dtype: Precision) -> Path:
         raise ModelError(f"could not make a bfloat16 copy in {directory}: {exc}") from exc
 
 
-def read_weights(folder: Path, dtype: Precision) -> Any:
-    """The model saved in `folder`, in evaluation mode."""
+def read_weights(folder: Path, dtype: Precision) -> LlamaForCausalLM:
+    """The model saved in `folder`, in evaluation mode, run by torch alone (`_llama`)."""
     import torch
-    from transformers import AutoModelForCausalLM
 
-    try:
-        model: Any = AutoModelForCausalLM.from_pretrained(
-            folder, local_files_only=True, dtype=getattr(torch, dtype)
-        )
-    except (OSError, ValueError) as exc:
-        raise ModelError(f"could not load the converted model from {folder}: {exc}") from exc
-    model.eval()
-    return model
+    from dialogue.model._llama import read_llama
+
+    return read_llama(folder, getattr(torch, dtype))

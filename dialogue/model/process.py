@@ -335,7 +335,7 @@ class ModelClient(_RemoteModel):
 
 def _build(factory: str | None, threads: int, dtype: str) -> LanguageModel:
     if factory is None:
-        from dialogue.model.transformers_backend import load_serving_model
+        from dialogue.model.torch_backend import load_serving_model
 
         return load_serving_model(threads=threads, dtype=dtype)  # type: ignore[arg-type]
     module_name, _, attr = factory.partition(":")

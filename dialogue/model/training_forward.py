@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from dialogue.model.transformers_backend import common_prefix_len
+from dialogue.model.torch_backend import common_prefix_len
 
 # Parts a batch runs in, by length: each part is one more pass, and each pass pads less. On the
 # parser's corpus three parts took the fewest seconds a step, two within 3% of it and four more

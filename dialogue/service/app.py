@@ -68,7 +68,7 @@ def load_language(app: FastAPI, settings: Settings, started: ModelProcess | None
                 process.wait_ready()
                 model = process
             else:
-                from dialogue.model.transformers_backend import load_serving_model
+                from dialogue.model.torch_backend import load_serving_model
 
                 model = load_serving_model(
                     threads=settings.model_threads, dtype=settings.model_dtype

@@ -91,7 +91,7 @@ def make_text_reader(form: AnswerForm) -> Reader:
     parser: AnswerParser
     if form.parser == "lm":
         # The service's parser: grounding with the fine-tuned model's checks.
-        from dialogue.model.transformers_backend import load_model, parser_adapter_dir
+        from dialogue.model.torch_backend import load_model, parser_adapter_dir
 
         parser = ModelParser(load_model(threads=form.threads, adapter=parser_adapter_dir()))
     else:

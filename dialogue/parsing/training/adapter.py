@@ -4,7 +4,7 @@
         --work-dir runs/adapter --out dialogue/adapters/parser-lora
 
 Each training example is one answer: prefix + prompt + all its check lines
-(`dialogue.parsing._items`), tokenised the way `TransformersModel.classify` tokenises them, and
+(`dialogue.parsing._items`), tokenised the way `TorchModel.classify` tokenises them, and
 the loss is the cross-entropy of each check's reply (" yes", " no" or " unsure") at the check's
 last token, over that check's replies only: exactly the distribution the parser reads. The
 base weights are loaded as the server loads them (the float32 conversion of the same GGUF file);
@@ -76,7 +76,7 @@ class Example:
 def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
     """One example per answer. An unclear answer trains only its clarity check
     (`check_targets`); every check line is in its input all the same, as at parse time."""
-    from dialogue.model.transformers_backend import segment_ids
+    from dialogue.model.torch_backend import segment_ids
 
     prefix_ids = encode(item_prefix())
     reply_ids: dict[str, int] = {}
@@ -180,7 +180,7 @@ def dev_score(model: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
 def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, Any]:
     """Score the adapter in `out` on `n` rows of the held-out dev concepts (never trained on)
     and record it in its manifest."""
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     model = load_model(threads=threads, adapter=out)
     rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True)

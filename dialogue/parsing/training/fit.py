@@ -132,7 +132,7 @@ def write_calibration(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
     from dialogue.parsing import LMParser, candidates, ground, lm_log_probs
     from dialogue.parsing.cases import load_cases
 

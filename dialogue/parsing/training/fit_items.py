@@ -163,7 +163,7 @@ def _target(expected: dict[str, Any]) -> object:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dialogue.model.transformers_backend import load_model, parser_adapter_dir
+    from dialogue.model.torch_backend import load_model, parser_adapter_dir
     from dialogue.parsing import candidates, ground, grounding_decides, item_log_probs
     from dialogue.parsing.cases import load_cases
     from dialogue.parsing.training import synth

@@ -4,7 +4,7 @@
         --work-dir runs/phrasing --out dialogue/adapters/phrasing-lora
 
 Each example is one corpus row (`corpus.py`): the short prompt the service sends for a
-question, tokenised as `TransformersModel.generate` tokenises it (prefix, then prompt), followed
+question, tokenised as `TorchModel.generate` tokenises it (prefix, then prompt), followed
 by one natural wording. The loss is the cross-entropy of the wording's tokens only, the text
 the model will sample. The loop, the checkpoints and the adapter file are shared with the
 parser's adapter (`dialogue.model.lora`).
@@ -122,7 +122,7 @@ def dev_score(model: Any, n: int, seed: int) -> dict[str, Any]:
 
 def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, Any]:
     """Score the adapter in `out` on `n` dev questions and record it in its manifest."""
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     model = load_model(threads=threads, adapter=out)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))

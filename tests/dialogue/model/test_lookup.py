@@ -23,7 +23,7 @@ def test_lookup_decodes_what_step_by_step_greedy_decoding_does() -> None:
     """In float32 the many-token passes round as the one-token ones do: the same tokens."""
     import torch
 
-    from dialogue.model.transformers_backend import load_model, phrasing_adapter_dir
+    from dialogue.model.torch_backend import load_model, phrasing_adapter_dir
     from dialogue.phrasing import phrase_prompt
     from dialogue.phrasing._wordings import wordings
     from inference.domain import load_domain
@@ -48,7 +48,7 @@ def test_lookup_decodes_what_step_by_step_greedy_decoding_does() -> None:
             slow: list[int] = []
             with torch.inference_mode():
                 for _ in range(fast.n_tokens):
-                    logits = model.hf_model(input_ids=torch.tensor([ids + slow])).logits[0, -1]
+                    logits = model.module(input_ids=torch.tensor([ids + slow])).logits[0, -1]
                     slow.append(int(logits.argmax()))
             assert model.decode(slow).startswith(fast.text), (fast.text, model.decode(slow))
             assert fast.stopped == "stop"

@@ -16,7 +16,7 @@ import pytest
 from dialogue._errors import ModelError
 from dialogue.model import resolve_dtype
 from dialogue.model.seam import Generation, chatml
-from dialogue.model.transformers_backend import TransformersModel, common_prefix_len, load_model
+from dialogue.model.torch_backend import TorchModel, common_prefix_len, load_model
 
 pytestmark = pytest.mark.model
 
@@ -55,7 +55,7 @@ THREADS = 1
 
 
 @pytest.fixture(scope="module")
-def fp32(offline) -> TransformersModel:
+def fp32(offline) -> TorchModel:
     started = time.perf_counter()
     model = load_model(dtype="float32", threads=THREADS)
     print(f"\nfloat32 load (converting on first run): {time.perf_counter() - started:.2f} s")
@@ -63,11 +63,11 @@ def fp32(offline) -> TransformersModel:
 
 
 @pytest.fixture(scope="module")
-def default(offline) -> TransformersModel:
+def default(offline) -> TorchModel:
     return load_model(threads=THREADS)
 
 
-def reference_scores(model: TransformersModel, prefix, prompt, continuations) -> list[float]:
+def reference_scores(model: TorchModel, prefix, prompt, continuations) -> list[float]:
     """Brute force: one uncached forward per continuation, the full head at every position."""
     import torch
 
@@ -81,7 +81,7 @@ def reference_scores(model: TransformersModel, prefix, prompt, continuations) ->
         full = model.encode(prefix) + ids
         start = len(full) - len(ids) + seam
         with torch.inference_mode():
-            logits = model.hf_model(input_ids=torch.tensor([full])).logits[0].float()
+            logits = model.module(input_ids=torch.tensor([full])).logits[0].float()
         log_probs = torch.log_softmax(logits, dim=-1)
         out.append(sum(float(log_probs[i - 1, full[i]]) for i in range(start, len(full))))
     return out
@@ -111,7 +111,7 @@ CLASSIFY_CASES = [
 ]
 
 
-def reference_classify(model: TransformersModel, prefix, segments, choices) -> list[list[float]]:
+def reference_classify(model: TorchModel, prefix, segments, choices) -> list[list[float]]:
     """Brute force: the whole text uncached, the full head, then the choices renormalised."""
     import torch
 
@@ -121,7 +121,7 @@ def reference_classify(model: TransformersModel, prefix, segments, choices) -> l
         ids += model.encode(segment)
         if options:
             with torch.inference_mode():
-                logits = model.hf_model(input_ids=torch.tensor([ids])).logits[0, -1].float()
+                logits = model.module(input_ids=torch.tensor([ids])).logits[0, -1].float()
             picked = torch.tensor([model.encode(c)[0] for c in options])
             rows.append(torch.log_softmax(logits[picked], dim=-1).tolist())
     return rows
@@ -144,14 +144,14 @@ CHECKS = ["\ncolour mattered?", "\nsize mattered?", "\nAnswers the question?"]
 YES_NO = [(" yes", " no")] * 3
 
 
-def _tokens_run(model: TransformersModel, call: Any) -> tuple[Any, list[int]]:
+def _tokens_run(model: TorchModel, call: Any) -> tuple[Any, list[int]]:
     """`call()`'s result, and how many tokens each forward pass of the decoder ran."""
     lengths: list[int] = []
 
     def count(module: Any, args: Any, kwargs: Any) -> None:
         lengths.append(int(kwargs["input_ids"].shape[1]))
 
-    handle = model.hf_model.model.register_forward_pre_hook(count, with_kwargs=True)
+    handle = model.module.model.register_forward_pre_hook(count, with_kwargs=True)
     try:
         return call(), lengths
     finally:
@@ -345,8 +345,14 @@ def test_stop_strings_cut_the_text(default):
     ],
 )
 @pytest.mark.parametrize("add_generation_prompt", [True, False])
-def test_chatml_matches_the_tokenizer_template(default, messages, add_generation_prompt):
-    expected = default.tokenizer.apply_chat_template(
+def test_chatml_matches_the_tokenizer_template(offline, messages, add_generation_prompt):
+    from transformers import PreTrainedTokenizerFast
+
+    from dialogue.model.weights import ensure_converted
+
+    # transformers' tokenizer, for its chat template: serving reads the tokens without it.
+    template = PreTrainedTokenizerFast.from_pretrained(ensure_converted(), local_files_only=True)
+    expected = template.apply_chat_template(
         [{"role": r, "content": c} for r, c in messages],
         tokenize=False,
         add_generation_prompt=add_generation_prompt,
@@ -366,7 +372,7 @@ def test_loading_from_the_conversion_cache_works(offline, default):
 def test_the_model_in_its_own_process_answers_as_in_this_one():
     """The service runs the model in a child process: same weights, same numbers."""
     from dialogue.model.process import ModelProcess
-    from dialogue.model.transformers_backend import parser_adapter_dir, phrasing_adapter_dir
+    from dialogue.model.torch_backend import parser_adapter_dir, phrasing_adapter_dir
 
     reader = load_model(threads=THREADS, adapter=parser_adapter_dir())
     words = load_model(threads=THREADS, adapter=phrasing_adapter_dir())

@@ -222,7 +222,7 @@ def test_an_incomplete_cache_directory_is_redone(fake_weights, tmp_path):
 def test_the_seam_imports_no_torch():
     code = (
         "import sys, dialogue.model.seam, dialogue.model.fake, dialogue.model.weights, "
-        "dialogue.model.transformers_backend\n"
+        "dialogue.model.torch_backend\n"
         "print(sorted(m for m in ('torch', 'transformers') if m in sys.modules))"
     )
     root = ROOT

@@ -46,7 +46,7 @@ def test_a_bad_dtype_is_named(bad):
 
 @pytest.mark.parametrize("quantize", [False, True])
 def test_a_load_names_a_bad_dtype_before_reading_anything(quantize):
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     with pytest.raises(ModelError, match="got 'float8'"):
         load_model(dtype="float8", quantize=quantize)  # type: ignore[arg-type]

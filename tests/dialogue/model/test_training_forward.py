@@ -8,12 +8,12 @@ from typing import Any
 
 import pytest
 
+from dialogue.model.torch_backend import common_prefix_len
 from dialogue.model.training_forward import (
     hidden_states_at,
     padded_hidden_states_at,
     plan_forward,
 )
-from dialogue.model.transformers_backend import common_prefix_len
 
 
 @pytest.fixture(scope="module")

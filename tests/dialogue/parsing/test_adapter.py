@@ -41,7 +41,7 @@ def test_the_manifest_corpus_hash_is_reproduced_by_the_generator() -> None:
 
 @pytest.mark.model
 def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     out = tmp_path / "lora"
     args = [

@@ -36,7 +36,7 @@ def test_corpus_is_big_and_nasty():
 
 @cache
 def real_language() -> Language:
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     return Language(load_model())
 

@@ -16,7 +16,7 @@ FEATURES = AskFeatures(("color", "material", "type"))
 
 @pytest.fixture(scope="module")
 def model():
-    from dialogue.model.transformers_backend import load_model
+    from dialogue.model.torch_backend import load_model
 
     return load_model(dtype="float32")
 
@@ -44,7 +44,7 @@ def test_real_model_scores_every_candidate(model) -> None:
 
 @pytest.fixture(scope="module")
 def reader():
-    from dialogue.model.transformers_backend import load_model, parser_adapter_dir
+    from dialogue.model.torch_backend import load_model, parser_adapter_dir
 
     return load_model(adapter=parser_adapter_dir())
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from dialogue.model.transformers_backend import (
-    TransformersModel,
+from dialogue.model.torch_backend import (
+    TorchModel,
     load_model,
     phrasing_adapter_dir,
 )
@@ -17,7 +17,7 @@ pytestmark = pytest.mark.model
 
 
 @pytest.fixture(scope="module")
-def model() -> TransformersModel:
+def model() -> TorchModel:
     """The wording model the service runs: the base weights with the phrasing adapter."""
     return load_model(adapter=phrasing_adapter_dir())
 
@@ -35,7 +35,7 @@ CASES = [
 
 @pytest.mark.parametrize(("domain_name", "obj", "kind"), CASES)
 def test_phrased_question_validates(
-    model: TransformersModel, domain_name: str, obj: str, kind: str
+    model: TorchModel, domain_name: str, obj: str, kind: str
 ) -> None:
     domain = load_domain(domain_name)
     question = next(q for q in candidate_questions(domain, obj) if q.kind == kind)
@@ -51,7 +51,7 @@ def test_phrased_question_validates(
     assert len(result.candidates) == 1  # one greedy candidate, as the service asks
 
 
-def test_the_phrasing_adapter_words_most_questions_itself(model: TransformersModel) -> None:
+def test_the_phrasing_adapter_words_most_questions_itself(model: TorchModel) -> None:
     """Fine-tuned on made-up domains, it words questions of the shipped ones validly: the model's
     wording, not the template, is what most of these show."""
     shown = []

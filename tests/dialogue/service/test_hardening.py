@@ -328,7 +328,7 @@ def test_errors_are_coded_and_short(client):
 
 def test_a_prompt_over_the_token_budget_is_refused_before_the_model_runs():
     from dialogue._errors import ModelError
-    from dialogue.model.transformers_backend import MAX_PROMPT_TOKENS, _within_budget
+    from dialogue.model.torch_backend import MAX_PROMPT_TOKENS, _within_budget
 
     ids = list(range(MAX_PROMPT_TOKENS))
     assert _within_budget(ids) is ids

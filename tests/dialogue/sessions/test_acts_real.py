@@ -23,7 +23,7 @@ PATIENT_S = 120.0
 
 @cache
 def real_model() -> LanguageModel:
-    from dialogue.model.transformers_backend import load_serving_model
+    from dialogue.model.torch_backend import load_serving_model
 
     return load_serving_model()
 

@@ -1,4 +1,8 @@
-"""`LanguageModel` over SmolLM2-135M-Instruct with transformers, on CPU.
+"""`LanguageModel` over SmolLM2-135M-Instruct in torch, on CPU.
+
+The forward pass is `_llama`'s and the tokenizer `_tokenizer`'s: serving never imports
+transformers, whose modelling code was most of the cold start (transformers converts the GGUF
+file once, and trains the adapters).
 
 Tokenisation (why boundaries stay stable): the prefix is tokenised alone, and each
 prompt + continuation is tokenised as one string. A continuation's tokens are those after the
@@ -46,25 +50,26 @@ from dialogue.model._kv_cache import (
 )
 from dialogue.model._loading import (
     collector_paused,
-    read_tokenizer,
     read_weights,
     weights_dir_for,
 )
 from dialogue.model._lookup import greedy_lookup
 from dialogue.model._precision import Dtype, Precision, resolve_dtype
+from dialogue.model._tokenizer import Tokenizer, read_tokenizer
 from dialogue.model.seam import Generation, StopReason, cut_at_stop, validate_generate_args
 from dialogue.model.weights import ensure_converted
 
 if TYPE_CHECKING:
     import os
 
+    from dialogue.model._llama import LlamaForCausalLM
     from dialogue.model.paired import PairedModel
 
 logger = logging.getLogger(__name__)
 
 # The adapter helpers live in `_adapters`; callers import them from here, with the loaders.
 __all__ = [
-    "TransformersModel",
+    "TorchModel",
     "load_model",
     "load_serving_model",
     "merge_adapter",
@@ -81,10 +86,10 @@ PREPARED_CACHE_SIZE = 16
 MAX_PROMPT_TOKENS = 2_048
 
 
-class TransformersModel:
+class TorchModel:
     """SmolLM2 behind the `LanguageModel` protocol; one call at a time (a lock guards the model)."""
 
-    def __init__(self, model: Any, tokenizer: Any, *, name: str) -> None:
+    def __init__(self, model: LlamaForCausalLM, tokenizer: Tokenizer, *, name: str) -> None:
         self.name = name
         self._model = model
         self._tokenizer = tokenizer
@@ -96,18 +101,18 @@ class TransformersModel:
         self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
 
     @property
-    def hf_model(self) -> Any:
-        """The underlying transformers model (for tests and benchmarks)."""
+    def module(self) -> LlamaForCausalLM:
+        """The underlying torch module (for tests and benchmarks)."""
         return self._model
 
     @property
-    def tokenizer(self) -> Any:
+    def tokenizer(self) -> Tokenizer:
         """The underlying tokenizer (for tests and benchmarks)."""
         return self._tokenizer
 
     def encode(self, text: str) -> list[int]:
         """Token ids of `text`, with no special tokens added (ChatML markers are parsed)."""
-        return list(self._tokenizer(text, add_special_tokens=False)["input_ids"])
+        return self._tokenizer.encode(text)
 
     def score(self, prefix: str, prompt: str, continuations: Sequence[str]) -> list[float]:
         """Two passes: the prompt once (batch 1) on the cached prefix, then every continuation in
@@ -129,7 +134,7 @@ class TransformersModel:
             starts = [1 + seam - min(seams) for seam in seams]
             cache, _ = self._run_on_prefix(state, shared[:-1])
             if cache is not None:
-                cache.batch_repeat_interleave(len(rows))
+                cache.repeat_batch(len(rows))
             cached_len = state.cached_len + len(shared) - 1
             return self._score_rows(cache, cached_len, rows, starts)
 
@@ -300,7 +305,7 @@ class TransformersModel:
 
                 finished = greedy_lookup(
                     forward,
-                    lambda n: cache.crop(-n),  # a negative count drops the last n positions
+                    cache.crop,
                     self._model.lm_head(last_hidden)[0],
                     [tok for hint in hints for tok in self.encode(hint)] + ids,
                     lambda token, lp: bool(decoder.advance([token], [lp])),
@@ -310,7 +315,7 @@ class TransformersModel:
                     decoder.finish_all("time")
                 return decoder.results()
             logits = self._model.lm_head(last_hidden).expand(num_samples, -1)
-            cache.batch_repeat_interleave(num_samples)
+            cache.repeat_batch(num_samples)
             generator = torch.Generator().manual_seed(seed)
             step_s = 0.0
             while True:
@@ -329,7 +334,7 @@ class TransformersModel:
                     break
                 started = time.perf_counter()
                 if len(keep) < len(chosen):
-                    cache.batch_select_indices(torch.tensor(keep))
+                    cache.select_batch(torch.tensor(keep))
                 out = self._model.model(input_ids=chosen[keep].unsqueeze(1), cache=cache)
                 logits = self._model.lm_head(out.last_hidden_state[:, -1])
                 step_s = time.perf_counter() - started
@@ -363,7 +368,7 @@ class _Decoder:
     """Per-sample bookkeeping for `generate`: tokens, log-probs, and which samples are done."""
 
     def __init__(
-        self, model: TransformersModel, n: int, max_new_tokens: int, stop: tuple[str, ...]
+        self, model: TorchModel, n: int, max_new_tokens: int, stop: tuple[str, ...]
     ) -> None:
         self._decode = model.decode
         self._end_ids = model.end_ids
@@ -450,7 +455,7 @@ def load_model(
     dtype: Dtype = "auto",
     quantize: bool = False,
     adapter: str | os.PathLike[str] | None = None,
-) -> TransformersModel:
+) -> TorchModel:
     """Load SmolLM2-135M-Instruct from the conversion cache (converting the GGUF file once).
 
     `adapter` is a folder holding a LoRA adapter and its manifest (`dialogue/adapters/
@@ -474,8 +479,11 @@ def load_model(
     with collector_paused():
         model = _load(cache_dir, threads, precision, quantize)
         if adapter is not None:
-            merge_adapter(model.hf_model, Path(adapter))
+            merge_adapter(model.module, Path(adapter))
             model.name += " + " + Path(adapter).name
+        from dialogue.model._llama import pack_linears
+
+        pack_linears(model.module)  # once merged: packing drops the plain weights
         return model
 
 
@@ -494,6 +502,7 @@ def load_serving_model(
     Each copy is read from a saved merge (`merged_copy`, made the first time an adapter is
     used), so a start reads two weight files and merges nothing.
     """
+    from dialogue.model._llama import pack_linears
     from dialogue.model.paired import PairedModel
 
     directory = Path(adapter) if adapter is not None else parser_adapter_dir()
@@ -502,26 +511,21 @@ def load_serving_model(
     with collector_paused():
         tokenizer, weights_dir = _open_cache(cache_dir, threads, precision)
 
-        def read(folder: Path) -> Any:
+        def read(folder: Path) -> LlamaForCausalLM:
             return read_weights(folder, precision)
 
+        def serve(adapter_dir: Path) -> TorchModel:
+            module = read(merged_copy(weights_dir, adapter_dir, read))
+            pack_linears(module)
+            return TorchModel(module, tokenizer, name=f"{name} + {adapter_dir.name}")
+
         name = _model_name(precision)
-        words = TransformersModel(
-            read(merged_copy(weights_dir, wording, read)),
-            tokenizer,
-            name=f"{name} + {wording.name}",
-        )
-        reader = TransformersModel(
-            read(merged_copy(weights_dir, directory, read)),
-            tokenizer,
-            name=f"{name} + {directory.name}",
-        )
-        return PairedModel(words, reader)
+        return PairedModel(serve(wording), serve(directory))
 
 
 def _load(
     cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Precision, quantize: bool
-) -> TransformersModel:
+) -> TorchModel:
     import torch
 
     tokenizer, weights_dir = _open_cache(cache_dir, threads, dtype)
@@ -541,7 +545,7 @@ def _load(
             )
     name = _model_name("int8" if quantize else dtype)
     logger.info("loaded %s from %s", name, weights_dir)
-    return TransformersModel(model, tokenizer, name=name)
+    return TorchModel(model, tokenizer, name=name)
 
 
 def _check_load_arguments(threads: int, dtype: str) -> Precision:

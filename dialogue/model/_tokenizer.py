@@ -1,0 +1,64 @@
+"""The converted model's tokenizer, read with the `tokenizers` library alone (no transformers).
+
+It gives what transformers' fast tokenizer gives for the same folder (`tests/dialogue/model/
+test_llama.py` checks): the ids of a text with no special tokens added (ChatML markers in the text
+are parsed as their tokens), text from ids with the special tokens dropped, the padding id, and
+the ids of the named special tokens, which end a generated turn.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dialogue._errors import ModelError
+
+TOKENIZER_FILE = "tokenizer.json"
+TOKENIZER_CONFIG_FILE = "tokenizer_config.json"
+# The tokens transformers names in `all_special_ids`, in its order.
+NAMED_SPECIAL_TOKENS = ("bos_token", "eos_token", "unk_token", "pad_token")
+
+
+@dataclass(frozen=True)
+class Tokenizer:
+    backend: Any  # a `tokenizers.Tokenizer`
+    pad_token_id: int | None
+    all_special_ids: tuple[int, ...]
+
+    def encode(self, text: str) -> list[int]:
+        return list(self.backend.encode(text, add_special_tokens=False).ids)
+
+    def decode(self, ids: list[int], *, skip_special_tokens: bool = True) -> str:
+        return str(self.backend.decode(ids, skip_special_tokens=skip_special_tokens))
+
+
+def read_tokenizer(folder: Path) -> Tokenizer:
+    """The tokenizer saved in `folder` (`tokenizer.json` and `tokenizer_config.json`)."""
+    from tokenizers import Tokenizer as Backend
+
+    try:
+        backend = Backend.from_file(str(folder / TOKENIZER_FILE))
+        config = json.loads((folder / TOKENIZER_CONFIG_FILE).read_text(encoding="utf-8"))
+    except Exception as exc:  # tokenizers raises a bare Exception for a file it cannot parse
+        raise ModelError(f"could not load the tokenizer from {folder}: {exc}") from exc
+    if not isinstance(config, dict):
+        raise ModelError(f"{folder / TOKENIZER_CONFIG_FILE} holds no object")
+
+    def id_of(token: object, name: str) -> int:
+        text = token.get("content") if isinstance(token, dict) else token
+        found = backend.token_to_id(text) if isinstance(text, str) else None
+        if found is None:
+            raise ModelError(f"{folder / TOKENIZER_CONFIG_FILE}: {name} {token!r} is no token")
+        return int(found)
+
+    named = [(name, config[name]) for name in NAMED_SPECIAL_TOKENS if config.get(name)]
+    extra = config.get("additional_special_tokens") or config.get("extra_special_tokens") or []
+    special: list[int] = []
+    for name, token in [*named, *(("additional special token", t) for t in extra)]:
+        token_id = id_of(token, name)
+        if token_id not in special:
+            special.append(token_id)
+    pad = id_of(config["pad_token"], "pad_token") if config.get("pad_token") else None
+    return Tokenizer(backend, pad, tuple(special))
