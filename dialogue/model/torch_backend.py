@@ -41,6 +41,7 @@ from dialogue.model._adapters import (
     phrasing_adapter_dir,
 )
 from dialogue.model._kv_cache import (
+    KvCache,
     Layers,
     Lru,
     PrefixState,
@@ -61,6 +62,8 @@ from dialogue.model.weights import ensure_converted
 
 if TYPE_CHECKING:
     import os
+
+    import torch
 
     from dialogue.model._llama import LlamaForCausalLM
     from dialogue.model.paired import PairedModel
@@ -97,7 +100,7 @@ class TorchModel:
         self._prefixes: Lru[str, PrefixState] = Lru(PREFIX_CACHE_SIZE)
         self._prepared: Lru[tuple[str, str], PreparedRow] = Lru(PREPARED_CACHE_SIZE)
         self._pad_id = int(tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0)
-        # Any special token (<|im_end|>, <|endoftext|>, <|im_start|>...) ends a generated turn.
+        # The named special tokens (<|im_start|>, <|im_end|>, <|endoftext|>) end a generated turn.
         self._end_ids = frozenset(int(i) for i in tokenizer.all_special_ids)
 
     @property
@@ -133,8 +136,7 @@ class TorchModel:
             rows = [[shared[-1], *ids[min(seams) :]] for ids in encoded]
             starts = [1 + seam - min(seams) for seam in seams]
             cache, _ = self._run_on_prefix(state, shared[:-1])
-            if cache is not None:
-                cache.repeat_batch(len(rows))
+            cache.repeat_batch(len(rows))
             cached_len = state.cached_len + len(shared) - 1
             return self._score_rows(cache, cached_len, rows, starts)
 
@@ -193,7 +195,7 @@ class TorchModel:
 
     def _resume(
         self, prefix: str, state: PrefixState, row: list[int], first_read: int
-    ) -> tuple[int, Any]:
+    ) -> tuple[int, KvCache]:
         """Where to start running `row` on `prefix`, and the cache to run it on: past the
         longest head it shares with a prepared row (at most up to `first_read`), else from its
         start on the prefix's cache."""
@@ -220,7 +222,7 @@ class TorchModel:
         return picked
 
     def _score_rows(
-        self, cache: Any, cached_len: int, rows: list[list[int]], starts: list[int]
+        self, cache: KvCache, cached_len: int, rows: list[list[int]], starts: list[int]
     ) -> list[float]:
         import torch
 
@@ -248,16 +250,18 @@ class TorchModel:
         totals.index_add_(0, torch.tensor(batch_idx), picked.double())
         return [float(t) for t in totals]
 
-    def _run_on_prefix(self, state: PrefixState, ids: list[int]) -> tuple[Any, Any]:
+    def _run_on_prefix(
+        self, state: PrefixState, ids: list[int]
+    ) -> tuple[KvCache, torch.Tensor | None]:
         """Run `ids` (batch 1) on a new copy of the prefix cache: (cache, last hidden state).
 
-        The cache is None when both are empty; the hidden state is None when `ids` is.
+        The cache is empty when both are; the hidden state is None when `ids` is empty.
         """
         import torch
 
-        if not ids:
-            return (cache_over(state.layers, state.cached_len) if state.layers else None), None
         cache = cache_over(state.layers, state.cached_len)
+        if not ids:
+            return cache, None
         out = self._model.model(input_ids=torch.tensor([ids]), cache=cache)
         return cache, out.last_hidden_state[:, -1]
 
@@ -557,7 +561,7 @@ def _check_load_arguments(threads: int, dtype: str) -> Precision:
 
 def _open_cache(
     cache_dir: str | os.PathLike[str] | None, threads: int, dtype: Precision
-) -> tuple[Any, Path]:
+) -> tuple[Tokenizer, Path]:
     """What every load starts with: torch's threads set, the weights converted (once), the
     tokenizer, and the folder of the weights in `dtype`."""
     import torch
