@@ -87,22 +87,22 @@ def timings(model: TorchModel, runs: int) -> dict[str, float]:
 
     from dialogue.model._kv_cache import KvCache
 
-    hf = model.module
+    module = model.module
     ids = torch.tensor([model.encode(PROMPT)])
 
     def forward() -> Any:
         with torch.inference_mode():
             cache = KvCache()
-            out = hf.model(input_ids=ids, cache=cache)
-            hf.lm_head(out.last_hidden_state[:, -1])
+            out = module.model(input_ids=ids, cache=cache)
+            module.lm_head(out.last_hidden_state[:, -1])
             return cache
 
     cache = forward()
 
     def step() -> None:
         with torch.inference_mode():
-            out = hf.model(input_ids=ids[:, -1:], cache=cache)
-            hf.lm_head(out.last_hidden_state[:, -1])
+            out = module.model(input_ids=ids[:, -1:], cache=cache)
+            module.lm_head(out.last_hidden_state[:, -1])
         cache.crop(1)  # back to the prompt, so every step sees the same length
 
     model.score(PREFIX, PROMPT, CANDIDATES)  # the prefix is cached from here on

@@ -1,7 +1,7 @@
 """Cold start of the service with the real model: seconds from launch to the first structured
 turn served, and to `/ready` (the model loaded too), and where they go.
 
-    python -m evals.cold_start [--runs 3]
+    python -m evals.cold_start [--runs 3] [--no-model]
 
 Each run launches `clarify serve` in a fresh process on a fresh database, using the converted
 weights already cached on disk (the first run converts them if the cache is empty, so it is
@@ -10,6 +10,9 @@ structured turn (which need no model), then polls `/ready`. Then one more fresh 
 the stages of loading the model in order: Python and the service's own imports, `import
 torch`, the model backend's own imports, and reading the tokenizer and the two adapted copies of
 the weights (and says whether transformers was imported: serving needs it only to convert).
+
+`--no-model` launches the service without the model (`clarify serve --no-model`): the first
+structured turn with nothing loading beside it, which is the service's own start-up alone.
 """
 
 from __future__ import annotations
@@ -75,6 +78,11 @@ def wait_ready(url: str, timeout: float) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument(
+        "--no-model",
+        action="store_true",
+        help="serve without the model: the service's own start-up alone",
+    )
     args = parser.parse_args(argv)
     if args.runs < 1:
         parser.error(f"--runs must be at least 1, got {args.runs}")
@@ -84,22 +92,30 @@ def main(argv: list[str] | None = None) -> int:
     structured, times = [], []
     for i in range(args.runs + 1):
         db = Path(tempfile.mkdtemp(prefix="clarify-cold-")) / "cold.db"
-        server = ServerProcess(db, model=True, ready_path="/ready/database")
+        server = ServerProcess(db, model=not args.no_model, ready_path="/ready/database")
         try:
             database = server.start(timeout=300)
             turn = database + first_structured_turn(server.url)
-            ready = database + wait_ready(server.url, timeout=300)
+            ready = None if args.no_model else database + wait_ready(server.url, timeout=300)
         finally:
             server.stop()
         label = "warm-up (may convert)" if i == 0 else f"run {i}"
+        loaded = "no model" if ready is None else f"/ready (model loaded) after {ready:.2f} s"
         print(
             f"{label}: database ready after {database:.2f} s, first structured turn served "
-            f"after {turn:.2f} s, /ready (model loaded) after {ready:.2f} s",
+            f"after {turn:.2f} s, {loaded}",
             flush=True,
         )
         if i:
             structured.append(turn)
-            times.append(ready)
+            if ready is not None:
+                times.append(ready)
+    if args.no_model:
+        print(
+            f"median of {len(structured)}, without the model: first structured turn "
+            f"{statistics.median(structured):.2f} s (target <= 1 s)"
+        )
+        return 0
     print(
         f"median of {len(times)}: first structured turn {statistics.median(structured):.2f} s "
         f"(target <= 1 s), /ready {statistics.median(times):.2f} s (target <= 3 s)"

@@ -53,7 +53,7 @@ def merged_copy(weights_dir: Path, adapter: Path, load: Callable[[Path], Any]) -
     in memory and merging both adapters at every start. The name is the adapter file's own
     hash, checked against its manifest on every call, so a changed adapter never meets a stale
     merge; `weights_dir` is itself named by the base weights' hash (`weights.ensure_converted`).
-    `load` reads a model from a folder (`from_pretrained` with the caller's dtype).
+    `load` reads a model from a folder (`_loading.read_weights` with the caller's dtype).
     """
     digest = _read_adapter(adapter)[3]
 
@@ -96,6 +96,11 @@ def merge_adapter(module: Any, directory: Path) -> None:
     from safetensors.torch import load as load_tensors
 
     path, data, scale, _ = _read_adapter(directory)
+    if getattr(module, "packed", False):
+        raise ModelError(
+            f"cannot merge {path} into a model whose layers are packed (no plain weights to add "
+            "to): merge before `pack_linears`"
+        )
     tensors = load_tensors(data)
     modules = dict(module.named_modules())
     merged = 0

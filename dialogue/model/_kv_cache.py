@@ -111,13 +111,15 @@ class KvCache:
 
     def crop(self, drop: int) -> None:
         """Drop the last `drop` positions of every layer."""
-        if drop < 0:
-            raise ValueError(f"cannot drop {drop} positions")
+        if not 0 <= drop <= self.seq_length():
+            raise ValueError(f"cannot drop {drop} of {self.seq_length()} positions")
         keep = self.seq_length() - drop
         self._layers = [(k[:, :, :keep], v[:, :, :keep]) for k, v in self._layers]
 
     def repeat_batch(self, times: int) -> None:
         """Each batch row repeated `times` times in place (row 0 `times` times, then row 1...)."""
+        if times < 1:
+            raise ValueError(f"cannot repeat the batch {times} times")
         self._layers = [
             (k.repeat_interleave(times, dim=0), v.repeat_interleave(times, dim=0))
             for k, v in self._layers
@@ -133,6 +135,9 @@ def cache_over(layers: Layers, length: int) -> KvCache:
     layers or no length)."""
     if not layers or length == 0:
         return KvCache()
+    stored = int(layers[0][0].shape[2])
+    if not 0 < length <= stored:
+        raise ValueError(f"cannot make a cache over {length} of {stored} positions")
     return KvCache(tuple((k[:, :, :length], v[:, :, :length]) for k, v in layers))
 
 

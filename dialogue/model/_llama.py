@@ -58,18 +58,41 @@ class LlamaShape:
             "hidden_act": "silu",
             "attention_bias": False,
             "mlp_bias": False,
-            "tie_word_embeddings": True,
             "pretraining_tp": 1,
         }
         for key, value in expected.items():
             if config.get(key, value) != value:
                 raise ModelError(f"config {key}={config.get(key)!r}: only {value!r} is supported")
+        # Asked for, not assumed: transformers' Llama default is an untied head, which this
+        # forward (the head is the embedding) would silently replace.
+        if config.get("tie_word_embeddings") is not True:
+            raise ModelError(
+                f"config tie_word_embeddings={config.get('tie_word_embeddings')!r}: only a head "
+                "tied to the embedding (true) is supported"
+            )
         rope = config.get("rope_parameters") or {
             "rope_type": "default",
             "rope_theta": config.get("rope_theta", 10_000.0),
         }
-        if rope.get("rope_type", "default") != "default" or config.get("rope_scaling"):
-            raise ModelError(f"config rope {rope!r}: only unscaled rotary positions are supported")
+        if not isinstance(rope, dict):
+            raise ModelError(f"config rope_parameters={rope!r}: not an object")
+        if rope.get("rope_type", "default") != "default":
+            raise ModelError(
+                f"config rope_type={rope.get('rope_type')!r}: only unscaled rotary positions "
+                "('default') are supported"
+            )
+        if config.get("rope_scaling"):
+            raise ModelError(
+                f"config rope_scaling={config['rope_scaling']!r}: only unscaled rotary positions "
+                "are supported"
+            )
+        sizes = ("vocab_size", "hidden_size", "intermediate_size", "num_hidden_layers")
+        for key in (*sizes, "num_attention_heads", "num_key_value_heads", "head_dim"):
+            value = config.get(key)
+            if value is None and key not in sizes + ("num_attention_heads",):
+                continue  # these two have defaults below
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ModelError(f"config {key}={value!r}: must be a positive integer")
         try:
             heads = int(config["num_attention_heads"])
             hidden = int(config["hidden_size"])
@@ -289,7 +312,19 @@ def read_llama(folder: Path, dtype: torch.dtype) -> LlamaForCausalLM:
             f"{folder / WEIGHTS_FILE}: missing {sorted(missing)[:3]}, unexpected "
             f"{sorted(unexpected)[:3]}"
         )
-    tensors.pop("lm_head.weight", None)
+    head = tensors.pop("lm_head.weight", None)
+    if head is not None and not torch.equal(head, tensors["model.embed_tokens.weight"]):
+        raise ModelError(
+            f"{folder / WEIGHTS_FILE}: lm_head.weight differs from the embedding, and only a "
+            "tied head is supported"
+        )
+    wanted = model.state_dict()
+    for name, tensor in tensors.items():
+        if tensor.shape != wanted[name].shape:
+            raise ModelError(
+                f"{folder / WEIGHTS_FILE}: {name} has shape {tuple(tensor.shape)}, the config "
+                f"gives {tuple(wanted[name].shape)}"
+            )
     cast = {name: tensor.to(dtype) for name, tensor in tensors.items()}
     model.load_state_dict(cast, strict=False, assign=True)
     model.lm_head.weight = model.model.embed_tokens.weight
@@ -301,15 +336,20 @@ class PackedLinear(nn.Module):
     """A float32 linear layer whose weight oneDNN has reordered once into its blocked layout.
 
     Why: on the 2-core AVX2 EPYC, MKL's float32 products (what `nn.Linear` runs) over the 8-45
-    rows of a reading reached 42-91 GFLOP/s and oneDNN's on a packed weight 67-140; in the whole
-    forward pass that is 15% less time (`docs/parsing.md`). The plain weight is dropped, so the
+    rows of a reading reached 42-91 GFLOP/s and oneDNN's on a packed weight 67-140; a whole
+    reading takes 20-25% less time (`docs/parsing.md`, "The forward pass"). The plain weight is
+    dropped, so the
     model holds one copy: merge an adapter or save before packing, not after.
     """
 
     def __init__(self, linear: nn.Linear) -> None:
         super().__init__()
         if linear.bias is not None or linear.weight.dtype != torch.float32:
-            raise ModelError("only float32 linear layers without a bias are packed")
+            raise ModelError(
+                f"only float32 linear layers without a bias are packed, got "
+                f"{str(linear.weight.dtype).removeprefix('torch.')} "
+                f"{'with' if linear.bias is not None else 'without'} a bias"
+            )
         self.in_features, self.out_features = linear.in_features, linear.out_features
         # The row count is a hint for the layout; any number of rows runs on it.
         self.blocked: torch.Tensor = torch.ops.mkldnn._reorder_linear_weight(
@@ -384,6 +424,10 @@ def _attention_mask(
             raise ModelError(
                 f"attention mask covers {attention_mask.shape[1]} positions, not {past + length}"
             )
+        # A left-padded row's first positions would see no key at all, and attention over no
+        # key is NaN.
+        if not bool(attention_mask[:, 0].all()):
+            raise ModelError("attention mask: a row starts padded, and only right padding works")
         allowed = allowed[None] & attention_mask.bool()[:, None, :]
     else:
         allowed = allowed[None]

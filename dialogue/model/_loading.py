@@ -47,7 +47,7 @@ def _bfloat16_copy(directory: Path) -> Path:
 
 @contextlib.contextmanager
 def collector_paused() -> Iterator[None]:
-    """Importing torch and transformers and building the model allocate some 700,000 objects
+    """Importing torch and building the model allocate some 700,000 objects
     that live as long as the process; the cyclic collector would scan them again and again as
     they arrive (measured: 0.6 s of a 4 s load). It is paused meanwhile, then restored."""
     was_enabled = gc.isenabled()

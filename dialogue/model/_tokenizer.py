@@ -17,8 +17,18 @@ from dialogue._errors import ModelError
 
 TOKENIZER_FILE = "tokenizer.json"
 TOKENIZER_CONFIG_FILE = "tokenizer_config.json"
-# The tokens transformers names in `all_special_ids`, in its order.
-NAMED_SPECIAL_TOKENS = ("bos_token", "eos_token", "unk_token", "pad_token")
+# The tokens transformers names in `all_special_ids`, in its order (SmolLM2 sets the first
+# three and the pad).
+NAMED_SPECIAL_TOKENS = (
+    "bos_token",
+    "eos_token",
+    "unk_token",
+    "sep_token",
+    "pad_token",
+    "cls_token",
+    "mask_token",
+)
+EXTRA_SPECIAL_TOKENS = ("additional_special_tokens", "extra_special_tokens")
 
 
 @dataclass(frozen=True)
@@ -54,7 +64,14 @@ def read_tokenizer(folder: Path) -> Tokenizer:
         return int(found)
 
     named = [(name, config[name]) for name in NAMED_SPECIAL_TOKENS if config.get(name)]
-    extra = config.get("additional_special_tokens") or config.get("extra_special_tokens") or []
+    extra: list[object] = []
+    for key in EXTRA_SPECIAL_TOKENS:
+        listed = config.get(key) or []
+        if isinstance(listed, dict):  # {name: token}
+            listed = list(listed.values())
+        if not isinstance(listed, list):
+            raise ModelError(f"{folder / TOKENIZER_CONFIG_FILE}: {key} {listed!r} is no list")
+        extra += listed
     special: list[int] = []
     for name, token in [*named, *(("additional special token", t) for t in extra)]:
         token_id = id_of(token, name)

@@ -216,7 +216,7 @@ def test_packed_layers_read_as_the_plain_ones(pair, merged: Path, converted: Pat
     # The plain weights are gone: saving or merging now would lose or miss them, so both refuse.
     with pytest.raises(ModelError, match="packed"):
         packed.save_pretrained(tmp_path)
-    with pytest.raises(ModelError, match="fits no module"):
+    with pytest.raises(ModelError, match="layers are packed"):
         merge_adapter(packed, parser_adapter_dir())
 
 
