@@ -18,6 +18,7 @@ from dialogue.model._loading import read_weights
 from dialogue.model._tokenizer import read_tokenizer
 from dialogue.model.seam import chatml
 from dialogue.model.weights import ensure_converted
+from tests.dialogue.model.llama_pair import cached_padded_batch
 
 pytestmark = pytest.mark.model
 
@@ -80,31 +81,12 @@ def test_logits_match_transformers_with_nothing_cached(pair, converted: Path):
 def test_a_cached_and_padded_batch_matches_transformers(pair, converted: Path):
     """The service's `score` path: a prefix run once, then rows of unequal length, right-padded,
     on top of its cache."""
-    from transformers import DynamicCache
-
     ours, theirs = pair
     tokenizer = read_tokenizer(converted)
-    prefix = torch.tensor([tokenizer.encode(TEXTS[0])])
     rows = [tokenizer.encode(t) for t in ["Yes", "No, it goes on the bottom rack", "unsure"]]
-    width = max(map(len, rows))
-    ids = torch.full((len(rows), width), 2)
-    mask = torch.zeros((len(rows), prefix.shape[1] + width), dtype=torch.long)
-    mask[:, : prefix.shape[1]] = 1
-    for b, row in enumerate(rows):
-        ids[b, : len(row)] = torch.tensor(row)
-        mask[b, prefix.shape[1] : prefix.shape[1] + len(row)] = 1
-    with torch.inference_mode():
-        our_cache, their_cache = KvCache(), DynamicCache()
-        ours.model(input_ids=prefix, cache=our_cache)
-        theirs.model(input_ids=prefix, cache=their_cache, use_cache=True)
-        for k, v in zip(our_cache.layers, their_cache.layers, strict=True):
-            assert (k[0] - v.keys).abs().max().item() < 1e-4
-        our_cache.repeat_batch(len(rows))
-        their_cache.batch_repeat_interleave(len(rows))
-        got = ours.model(input_ids=ids, attention_mask=mask, cache=our_cache).last_hidden_state
-        expected = theirs.model(
-            input_ids=ids, attention_mask=mask, cache=their_cache, use_cache=True
-        ).last_hidden_state
+    got, expected, our_cache, their_cache = cached_padded_batch(
+        ours, theirs, tokenizer.encode(TEXTS[0]), rows, pad=2
+    )
     for b, row in enumerate(rows):
         # The padded positions are never read; the real ones must agree.
         assert (got[b, : len(row)] - expected[b, : len(row)]).abs().max().item() < 1e-4

@@ -13,6 +13,7 @@ from safetensors.torch import load_file, save_file
 from dialogue._errors import ModelError
 from dialogue.model._kv_cache import KvCache, cache_over
 from dialogue.model._llama import LlamaShape, PackedLinear, read_llama
+from tests.dialogue.model.llama_pair import cached_padded_batch
 
 TINY = {
     "vocab_size": 97,
@@ -63,31 +64,14 @@ def test_logits_match_transformers(pair):
 
 
 def test_a_cached_and_right_padded_batch_matches_transformers(pair):
-    from transformers import DynamicCache
-
     ours, theirs = pair
-    prefix = torch.tensor([[5, 17, 33, 8, 61]])
     rows = [[4, 9, 12], [70], [3, 3, 50, 51, 52]]
-    width = max(map(len, rows))
-    ids = torch.full((len(rows), width), TINY["pad_token_id"])
-    mask = torch.zeros((len(rows), prefix.shape[1] + width), dtype=torch.long)
-    mask[:, : prefix.shape[1]] = 1
-    for b, row in enumerate(rows):
-        ids[b, : len(row)] = torch.tensor(row)
-        mask[b, prefix.shape[1] : prefix.shape[1] + len(row)] = 1
-    with torch.inference_mode():
-        our_cache, their_cache = KvCache(), DynamicCache()
-        ours.model(input_ids=prefix, cache=our_cache)
-        theirs.model(input_ids=prefix, cache=their_cache, use_cache=True)
-        our_cache.repeat_batch(len(rows))
-        their_cache.batch_repeat_interleave(len(rows))
-        got = ours.model(input_ids=ids, attention_mask=mask, cache=our_cache).last_hidden_state
-        expected = theirs.model(
-            input_ids=ids, attention_mask=mask, cache=their_cache, use_cache=True
-        ).last_hidden_state
+    got, expected, our_cache, their_cache = cached_padded_batch(
+        ours, theirs, [5, 17, 33, 8, 61], rows, pad=TINY["pad_token_id"]
+    )
     for b, row in enumerate(rows):
         assert (got[b, : len(row)] - expected[b, : len(row)]).abs().max().item() < 1e-5
-    assert our_cache.seq_length() == prefix.shape[1] + width
+    assert our_cache.seq_length() == their_cache.get_seq_length() == 5 + 5
 
 
 def test_one_position_at_a_time_is_the_whole_pass(pair):
