@@ -23,18 +23,14 @@ from evals.parse_eval import percentile
 
 
 def plain_copy(threads: int) -> TorchModel:
-    """The parser's model with its linear layers left as `nn.Linear`s."""
-    import torch
-
+    """The parser's model as `load_model` reads it, with its linear layers left as `nn.Linear`s."""
     from dialogue.model._adapters import merged_copy
     from dialogue.model._loading import read_weights
-    from dialogue.model._tokenizer import read_tokenizer
-    from dialogue.model.weights import ensure_converted
+    from dialogue.model.torch_backend import _open_cache
 
-    torch.set_num_threads(threads)
-    converted = ensure_converted()
-    folder = merged_copy(converted, parser_adapter_dir(), lambda f: read_weights(f, "float32"))
-    return TorchModel(read_weights(folder, "float32"), read_tokenizer(converted), name="plain")
+    tokenizer, weights = _open_cache(None, threads, "float32")
+    folder = merged_copy(weights, parser_adapter_dir(), lambda f: read_weights(f, "float32"))
+    return TorchModel(read_weights(folder, "float32"), tokenizer, name="plain")
 
 
 def main(argv: list[str] | None = None) -> int:

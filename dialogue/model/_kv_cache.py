@@ -139,8 +139,3 @@ def cache_over(layers: Layers, length: int) -> KvCache:
     if not 0 < length <= stored:
         raise ValueError(f"cannot make a cache over {length} of {stored} positions")
     return KvCache(tuple((k[:, :, :length], v[:, :, :length]) for k, v in layers))
-
-
-def layers_of(cache: KvCache) -> Layers:
-    """The keys and values a forward pass left in `cache`, to keep."""
-    return cache.layers

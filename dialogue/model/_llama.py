@@ -305,7 +305,8 @@ def read_llama(folder: Path, dtype: torch.dtype) -> LlamaForCausalLM:
     # The device is passed to each module, not set for the block: under a device context the
     # factories run torch's Python references, which import torch._dynamo (0.9 s).
     model = LlamaForCausalLM(LlamaShape.from_config(config), config, device="meta")
-    expected = {name for name in model.state_dict() if name != "lm_head.weight"}
+    wanted = model.state_dict()
+    expected = {name for name in wanted if name != "lm_head.weight"}
     missing, unexpected = expected - tensors.keys(), tensors.keys() - expected - {"lm_head.weight"}
     if missing or unexpected:
         raise ModelError(
@@ -318,7 +319,6 @@ def read_llama(folder: Path, dtype: torch.dtype) -> LlamaForCausalLM:
             f"{folder / WEIGHTS_FILE}: lm_head.weight differs from the embedding, and only a "
             "tied head is supported"
         )
-    wanted = model.state_dict()
     for name, tensor in tensors.items():
         if tensor.shape != wanted[name].shape:
             raise ModelError(

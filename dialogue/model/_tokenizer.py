@@ -63,7 +63,7 @@ def read_tokenizer(folder: Path) -> Tokenizer:
             raise ModelError(f"{folder / TOKENIZER_CONFIG_FILE}: {name} {token!r} is no token")
         return int(found)
 
-    named = [(name, config[name]) for name in NAMED_SPECIAL_TOKENS if config.get(name)]
+    named = {name: id_of(config[name], name) for name in NAMED_SPECIAL_TOKENS if config.get(name)}
     extra: list[object] = []
     for key in EXTRA_SPECIAL_TOKENS:
         listed = config.get(key) or []
@@ -73,9 +73,7 @@ def read_tokenizer(folder: Path) -> Tokenizer:
             raise ModelError(f"{folder / TOKENIZER_CONFIG_FILE}: {key} {listed!r} is no list")
         extra += listed
     special: list[int] = []
-    for name, token in [*named, *(("additional special token", t) for t in extra)]:
-        token_id = id_of(token, name)
+    for token_id in [*named.values(), *(id_of(t, "additional special token") for t in extra)]:
         if token_id not in special:
             special.append(token_id)
-    pad = id_of(config["pad_token"], "pad_token") if config.get("pad_token") else None
-    return Tokenizer(backend, pad, tuple(special))
+    return Tokenizer(backend, named.get("pad_token"), tuple(special))

@@ -47,7 +47,6 @@ from dialogue.model._kv_cache import (
     PrefixState,
     PreparedRow,
     cache_over,
-    layers_of,
 )
 from dialogue.model._loading import (
     collector_paused,
@@ -166,8 +165,7 @@ class TorchModel:
             head = self._model.lm_head
             rows: list[list[float]] = []
             for state_at, picked in zip(hidden, choice_ids, strict=True):
-                bias = head.bias[picked] if head.bias is not None else None
-                logit = torch.nn.functional.linear(state_at, head.weight[picked], bias).float()
+                logit = torch.nn.functional.linear(state_at, head.weight[picked]).float()
                 rows.append([float(x) for x in torch.log_softmax(logit, dim=-1)])
             return rows
 
@@ -185,7 +183,7 @@ class TorchModel:
             if not row:
                 return
             cache, _ = self._run_on_prefix(state, row)
-            self._prepared.put(key, PreparedRow(layers_of(cache), tuple(row)))
+            self._prepared.put(key, PreparedRow(cache.layers, tuple(row)))
 
     def forget_prepared(self) -> None:
         """Drop every prepared question (a later `classify` runs its whole row): for measuring
@@ -362,7 +360,7 @@ class TorchModel:
         layers: Layers = ()
         if len(ids) > 1:
             cache, _ = self._run_on_prefix(PrefixState((), 0, ()), ids[:-1])
-            layers = layers_of(cache)
+            layers = cache.layers
         state = PrefixState(layers, max(len(ids) - 1, 0), tuple(ids[-1:]))
         self._prefixes.put(prefix, state)
         return state
