@@ -86,11 +86,18 @@ class LlamaShape:
                 f"config rope_scaling={config['rope_scaling']!r}: only unscaled rotary positions "
                 "are supported"
             )
-        sizes = ("vocab_size", "hidden_size", "intermediate_size", "num_hidden_layers")
-        for key in (*sizes, "num_attention_heads", "num_key_value_heads", "head_dim"):
+        required = (
+            "vocab_size",
+            "hidden_size",
+            "intermediate_size",
+            "num_hidden_layers",
+            "num_attention_heads",
+        )
+        defaulted = ("num_key_value_heads", "head_dim")  # their defaults are below
+        for key in (*required, *defaulted):
             value = config.get(key)
-            if value is None and key not in sizes + ("num_attention_heads",):
-                continue  # these two have defaults below
+            if value is None and key in defaulted:
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ModelError(f"config {key}={value!r}: must be a positive integer")
         try:

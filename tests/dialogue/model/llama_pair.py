@@ -1,4 +1,5 @@
-"""What the `_llama` tests run on both models: a prefix, then right-padded rows on its cache."""
+"""What the `_llama` tests run: a prefix, then right-padded rows on its cache, on both models;
+and one model's pass one position at a time against its whole pass."""
 
 from __future__ import annotations
 
@@ -38,3 +39,18 @@ def cached_padded_batch(
             input_ids=ids, attention_mask=mask, cache=their_cache, use_cache=True
         ).last_hidden_state
     return got, expected, our_cache, their_cache
+
+
+def one_position_at_a_time(
+    model: Any, ids: list[int]
+) -> tuple[torch.Tensor, torch.Tensor, KvCache]:
+    """`model`'s hidden states for `ids` in one pass, then fed one position at a time on a
+    growing cache: (whole, stepped, the cache). The two are meant to agree."""
+    with torch.inference_mode():
+        whole = model.model(input_ids=torch.tensor([ids])).last_hidden_state[0]
+        cache = KvCache()
+        steps = [
+            model.model(input_ids=torch.tensor([[i]]), cache=cache).last_hidden_state[0, 0]
+            for i in ids
+        ]
+    return whole, torch.stack(steps), cache

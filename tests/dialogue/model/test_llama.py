@@ -12,13 +12,12 @@ import torch
 
 from dialogue._errors import ModelError
 from dialogue.model._adapters import merge_adapter, merged_copy, parser_adapter_dir
-from dialogue.model._kv_cache import KvCache
 from dialogue.model._llama import LlamaShape, PackedLinear, can_pack, pack_linears, read_llama
 from dialogue.model._loading import read_weights
 from dialogue.model._tokenizer import read_tokenizer
 from dialogue.model.seam import chatml
 from dialogue.model.weights import ensure_converted
-from tests.dialogue.model.llama_pair import cached_padded_batch
+from tests.dialogue.model.llama_pair import cached_padded_batch, one_position_at_a_time
 
 pytestmark = pytest.mark.model
 
@@ -96,14 +95,8 @@ def test_a_cached_and_padded_batch_matches_transformers(pair, converted: Path):
 def test_one_token_at_a_time_matches_the_whole_pass(pair, converted: Path):
     ours, _ = pair
     ids = read_tokenizer(converted).encode(TEXTS[1])
-    with torch.inference_mode():
-        whole = ours.model(input_ids=torch.tensor([ids])).last_hidden_state[0]
-        cache = KvCache()
-        steps = [
-            ours.model(input_ids=torch.tensor([[t]]), cache=cache).last_hidden_state[0, 0]
-            for t in ids
-        ]
-    assert (torch.stack(steps) - whole).abs().max().item() < 1e-4
+    whole, stepped, cache = one_position_at_a_time(ours, ids)
+    assert (stepped - whole).abs().max().item() < 1e-4
     cache.crop(2)
     assert cache.seq_length() == len(ids) - 2
 

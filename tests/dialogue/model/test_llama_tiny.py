@@ -13,7 +13,7 @@ from safetensors.torch import load_file, save_file
 from dialogue._errors import ModelError
 from dialogue.model._kv_cache import KvCache, cache_over
 from dialogue.model._llama import LlamaShape, PackedLinear, read_llama
-from tests.dialogue.model.llama_pair import cached_padded_batch
+from tests.dialogue.model.llama_pair import cached_padded_batch, one_position_at_a_time
 
 TINY = {
     "vocab_size": 97,
@@ -76,15 +76,8 @@ def test_a_cached_and_right_padded_batch_matches_transformers(pair):
 
 def test_one_position_at_a_time_is_the_whole_pass(pair):
     ours, _ = pair
-    ids = [7, 1, 88, 40, 2, 19]
-    with torch.inference_mode():
-        whole = ours.model(input_ids=torch.tensor([ids])).last_hidden_state[0]
-        cache = KvCache()
-        steps = [
-            ours.model(input_ids=torch.tensor([[i]]), cache=cache).last_hidden_state[0, 0]
-            for i in ids
-        ]
-    assert (torch.stack(steps) - whole).abs().max().item() < 1e-5
+    whole, stepped, _ = one_position_at_a_time(ours, [7, 1, 88, 40, 2, 19])
+    assert (stepped - whole).abs().max().item() < 1e-5
 
 
 def test_a_left_padded_row_is_refused(pair):
