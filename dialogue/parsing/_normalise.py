@@ -25,7 +25,7 @@ _CONTRACTIONS = (
         r"so |just |coz |cos |cuz )its\b",
         r"\1it is",
     ),
-    (r"\bit'?s\b", "it is"),
+    (r"\bit's\b", "it is"),
     (r"\bthat'?s\b", "that is"),
     (r"\bwhat'?s\b", "what is"),
     (r"\bthere'?s\b", "there is"),

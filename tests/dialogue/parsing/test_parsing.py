@@ -156,6 +156,40 @@ def test_normalise_expands_contractions_and_marks_clauses() -> None:
     ]
 
 
+@pytest.mark.parametrize(
+    ("text", "tokens"),
+    [
+        # "its" is the possessive: expanded, it would start a new clause ("it is" breaks one)
+        # and cut the negation before it off from the feature after it.
+        ("except its type", ["except", "its", "type"]),
+        ("not its size", ["not", "its", "size"]),
+        # after a word that opens a clause it is the usual slip for "it's"
+        ("because its glass", ["because", "it", "is", "glass"]),
+        ("its glass", ["it", "is", "glass"]),
+        ("it\u2019s glass", ["it", "is", "glass"]),
+    ],
+)
+def test_normalise_reads_its_as_a_possessive_unless_it_opens_a_clause(
+    text: str, tokens: list[str]
+) -> None:
+    assert normalise(text) == tokens
+
+
+@pytest.mark.parametrize(
+    ("answer", "expected"),
+    [
+        ("all of it except its type", ("color", "material")),
+        ("everything apart from its colour", ("material", "type")),
+        ("not its colour, its material", ("material",)),
+        ("forget its colour, it's the type", ("type",)),
+    ],
+)
+def test_a_negation_reaches_a_feature_named_with_its(
+    answer: str, expected: tuple[str, ...]
+) -> None:
+    assert GROUNDED.parse(answer, DISH_FEATURES, CUP).value == expected
+
+
 # ---------------------------------------------------------------- the closed type
 
 
