@@ -4,13 +4,14 @@ The experiment runner asks a simulated person a question, takes the person's str
 (a feature subset, yes/no/unsure, a location, or "I don't know") and has this module *write* it
 the way people talk: synonyms for feature names, the object's values instead of the feature
 names ("because it's glass"), negations ("the colour has nothing to do with it"), complements
-("all of it except the size"), hedges, chatty asides and typos. The project's parser then reads
-the text back, so the cost of its mistakes shows up end to end.
+("all those, leaving the size aside"), hedges, chatty asides and typos. The project's parser
+then reads the text back, so the cost of its mistakes shows up end to end.
 
-This writer is deliberately separate from the parser's own training and calibration templates
-(`dialogue/parsing/training/synth.py` and `fit.py`) and from the parser's lexicon: it imports
-nothing from `dialogue` or from those modules, and `tests/test_answer_writer.py` checks both that
-and that no written answer is an exact duplicate of a templated training answer. Otherwise the
+This writer is deliberately separate from the parser's own training and calibration generators
+(`dialogue/parsing/training/`: the corpus's `phrases.py` and `answers.py`, and `synth.py`) and
+from the parser's lexicon: it imports nothing from `dialogue`, `tests/evals/test_answer_writer.py`
+checks that no written answer is an exact duplicate of a templated training answer, and
+`tests/evals/test_training_separation.py` that no frame here is a frame there. Otherwise the
 free-text results would only measure how well the parser recalls its own templates.
 
 >>> import numpy as np
@@ -101,7 +102,7 @@ VALUE_REASON_FRAMES = (
     "mostly since {x}",
 )
 HEDGES = (
-    "I guess {x}?",
+    "{x}, at a guess",
     "{x}, I'm fairly sure",
     "probably {x}, but don't quote me",
     "hmm, {x} maybe",
@@ -115,9 +116,9 @@ NEGATION_FRAMES = (
     "ignore {n}, I care about {p}",
 )
 COMPLEMENT_FRAMES = (
-    "all of it except {n}",
+    "all those, leaving {n} aside",
     "every one of those bar {n}",
-    "the lot, minus {n}",
+    "the full list without {n}",
     "anything but {n} really",
 )
 ALL_FRAMES = (
@@ -136,7 +137,7 @@ NONE_FRAMES = (
 )
 DONT_KNOW_FRAMES = (
     "no clue, sorry",
-    "beats me",
+    "search me",
     "I can't really say",
     "hmm, I honestly couldn't tell you",
     "I'd have to think about that, I don't know",
@@ -150,9 +151,9 @@ YES_FRAMES = (
     "yes please, that's how I like it",
     "mm-hm, that's it",
     "yes yes, good",
-    "affirmative",
+    "bang on",
 )
-YES_HEDGED = ("I think so, yes", "yes I suppose", "probably yes", "yeah, I'd say so")
+YES_HEDGED = ("I reckon so, yes", "yes I suppose", "probably yes", "yeah, I'd say so")
 NO_FRAMES = (
     "nope, that's not it",
     "no, that's the wrong place",
@@ -160,7 +161,7 @@ NO_FRAMES = (
     "no, absolutely not",
     "nah, wrong spot",
     "no no, not like that",
-    "negative",
+    "wrong, sorry",
     "that isn't right, no",
 )
 NO_HEDGED = ("I don't think that's right", "probably not, no", "hmm, no I'd say not")
