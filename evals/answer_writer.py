@@ -9,9 +9,9 @@ then reads the text back, so the cost of its mistakes shows up end to end.
 
 This writer is deliberately separate from the parser's own training and calibration generators
 (`dialogue/parsing/training/`: the corpus's `phrases.py` and `answers.py`, and `synth.py`) and
-from the parser's lexicon: it imports nothing from `dialogue`, `tests/evals/test_answer_writer.py`
-checks that no written answer is an exact duplicate of a templated training answer, and
-`tests/evals/test_training_separation.py` that no frame here is a frame there. Otherwise the
+from the parser's lexicon: it imports nothing from `dialogue`, and
+`tests/evals/test_answer_writer.py` checks that no written answer is an exact duplicate of a
+templated training answer and that no frame here is a frame there. Otherwise the
 free-text results would only measure how well the parser recalls its own templates.
 
 >>> import numpy as np

@@ -7,11 +7,14 @@ import ast
 import re
 from collections import Counter
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
 
 import inference as inf
+from dialogue.parsing.training import answers as corpus_answers
+from dialogue.parsing.training import phrases as corpus_phrases
 from dialogue.parsing.training import synth as synth_answers
 from evals import answer_writer as aw
 from tests.paths import ROOT
@@ -85,6 +88,38 @@ def test_no_written_answer_duplicates_a_training_template():
     assert len(ours) > 500 and len(theirs) > 500
     overlap = ours & theirs
     assert not overlap, sorted(overlap)[:20]
+
+
+def _phrase_tables(*modules: ModuleType, skip: frozenset[str] = frozenset()) -> dict[str, str]:
+    """Every string of the modules' upper-case tables, normalised (case, spacing, end
+    punctuation, each `{slot}` as `{}`: the writers name their slots differently), with the
+    table it came from. A table imported into a later module counts once, under the first."""
+    out: dict[str, str] = {}
+    seen: set[int] = set()
+    for module in modules:
+        for name, table in vars(module).items():
+            if not name.isupper() or name in skip or id(table) in seen:
+                continue
+            if not isinstance(table, tuple | list) or not table:
+                continue
+            if not all(isinstance(item, str) for item in table):
+                continue
+            seen.add(id(table))
+            for item in table:
+                key = re.sub(r"\{\w*\}", "{}", " ".join(item.casefold().split())).strip(" .!?,")
+                out.setdefault(key, f"{module.__name__}.{name}")
+    return out
+
+
+def test_no_frame_of_the_writer_is_a_frame_of_the_training_generators():
+    """A frame the corpus or calibration generators share with the writer ("the lot, minus {}")
+    would be taught, and the grid would measure its recall."""
+    # STYLES names the writer's styles ("yes", "none"): labels, not answers it writes.
+    grid = _phrase_tables(aw, skip=frozenset({"STYLES"}))
+    taught = _phrase_tables(corpus_phrases, corpus_answers, synth_answers)
+    assert len(grid) > 50 and len(taught) > 300, (len(grid), len(taught))
+    shared = sorted(f"{f!r}: {grid[f]} and {taught[f]}" for f in set(grid) & set(taught))
+    assert not shared, "\n".join(shared)
 
 
 def test_writer_is_deterministic_and_varied():

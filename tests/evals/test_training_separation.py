@@ -137,38 +137,3 @@ def test_dev_concepts_never_appear_in_training_rows():
         assert not dev & set(row["feature_values"]), row["feature_values"]
     for row in generate_corpus(200, np.random.default_rng(3), dev=True):
         assert not train & set(row["feature_values"]), row["feature_values"]
-
-
-def _phrase_tables(*modules: object) -> dict[str, list[str]]:
-    """Every string of a module's upper-case tables, normalised: case, spacing, end punctuation,
-    and each `{slot}` as `{}` (the writers name their slots differently)."""
-    out: dict[str, list[str]] = {}
-    for module in modules:
-        for name, table in vars(module).items():
-            if not name.isupper() or not isinstance(table, tuple | list) or not table:
-                continue
-            if not all(isinstance(item, str) for item in table):
-                continue
-            for item in table:
-                key = re.sub(r"\{\w*\}", "{}", " ".join(item.casefold().split())).strip(" .!?,")
-                out.setdefault(key, []).append(f"{module.__name__}.{name}")  # type: ignore[attr-defined]
-    return out
-
-
-def test_no_phrasing_of_the_experiment_answer_writer_is_in_the_training_generators():
-    """The free-text grid measures the parser on answers `evals/answer_writer.py` writes; a frame
-    the training or calibration generators share with it ("the lot, minus {}") would be taught."""
-    from dialogue.parsing.training import answers, phrases, synth
-    from evals import answer_writer
-
-    grid = _phrase_tables(answer_writer)
-    taught = _phrase_tables(answers, phrases, synth)
-    # STYLES names the grid's styles ("yes", "none"); those are labels, not answers it writes.
-    style_names = {s.casefold() for s in answer_writer.STYLES}
-    shared = sorted(
-        f"{frame!r}: {grid[frame]} and {taught[frame]}"
-        for frame in set(grid) & set(taught)
-        if not (frame in style_names and grid[frame] == ["evals.answer_writer.STYLES"])
-    )
-    assert len(grid) > 50 and len(taught) > 300, (len(grid), len(taught))
-    assert not shared, "\n".join(shared)
