@@ -64,9 +64,11 @@ def make_parser(
     from dialogue.model.torch_backend import load_model, parser_adapter_dir
 
     if name in ("lm", "lm-only"):
-        from dialogue.parsing import ModelParser
+        from dialogue.parsing import ModelParser, check_adapter_prompts
 
-        tuned = load_model(threads=threads, dtype=dtype, adapter=adapter or parser_adapter_dir())
+        folder = adapter or parser_adapter_dir()
+        check_adapter_prompts(folder)
+        tuned = load_model(threads=threads, dtype=dtype, adapter=folder)
         return ModelParser(tuned, mode="combined" if name == "lm" else "lm-only")
     model = load_model(threads=threads, dtype=dtype)
     if name == "zero-shot":

@@ -46,7 +46,14 @@ from dialogue.parsing._calibration import (
     load_calibration,
 )
 from dialogue.parsing._grounding import Grounding, ground
-from dialogue.parsing._items import check_log_probs, checks, distribution, item_log_probs
+from dialogue.parsing._items import (
+    check_adapter_prompts,
+    check_log_probs,
+    checks,
+    distribution,
+    item_log_probs,
+    prompt_fingerprint,
+)
 from dialogue.parsing._lm import END_OF_TURN, candidate_label, lm_log_probs, prompt_parts
 from dialogue.parsing._model_parser import ModelParser, grounding_decides, load_items_calibration
 from dialogue.parsing._normalise import normalise
@@ -85,6 +92,7 @@ __all__ = [
     "asked_for",
     "candidate_label",
     "candidates",
+    "check_adapter_prompts",
     "check_log_probs",
     "checks",
     "combine",
@@ -100,6 +108,7 @@ __all__ = [
     "make_parsed",
     "normalise",
     "parse_answer",
+    "prompt_fingerprint",
     "prompt_parts",
     "to_answer",
 ]

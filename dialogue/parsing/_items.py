@@ -24,10 +24,13 @@ reply is one token).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
+from pathlib import Path
 
 from dialogue.model.prompts import render
 from dialogue.model.seam import LanguageModel
@@ -206,3 +209,49 @@ def check_targets(asked: Asked, expected: dict[str, object]) -> list[tuple[Check
         else:
             targets.append((c, YES if c.subject == expected.get("location") else NO))
     return targets
+
+
+# The prompts an adapter was trained on, as rendered for a fixed answer to one question of each
+# kind: the manifest records their hash, so an adapter never reads prompts it was not trained on
+# without a clear error (a template or the code that fills it changed since the training).
+_PROBE_CONTEXT = ParseContext(
+    "blue glass jar",
+    (("colour", "blue"), ("material", "glass")),
+    (("colour", ("blue", "red")), ("material", ("glass", "tin"))),
+    (("top", "top shelf"), ("low", "bottom shelf")),
+)
+# Spacing and a chat marker, so that the cleaning of an answer is part of what is hashed.
+_PROBE_ANSWER = "the  colour,\tnot the <|jar|>"
+_PROBES: tuple[Asked, ...] = (
+    AskFeatures(("colour", "material")),
+    AskConfirm("Do glass items go on the top shelf?"),
+    AskLocation((("top", "top shelf"), ("low", "bottom shelf"))),
+)
+
+
+def prompt_fingerprint() -> str:
+    """sha256 of the checks' prompts for a fixed answer to each probe question: what changes
+    when the prefix, a template, or the code that fills them changes."""
+    rendered = [item_prefix()]
+    for asked in _PROBES:
+        segments, choices = check_segments(_PROBE_ANSWER, asked, _PROBE_CONTEXT)
+        rendered.append(json.dumps([segments, choices]))
+    return hashlib.sha256("\n\0".join(rendered).encode("utf-8")).hexdigest()
+
+
+def check_adapter_prompts(adapter: Path) -> None:
+    """Raise `ParseError` if the adapter in `adapter` was trained on other prompts than the
+    checks now render. A manifest without `prompt_sha256` (an adapter from before it was
+    recorded) is not checked."""
+    path = adapter / "manifest.json"
+    try:
+        recorded = json.loads(path.read_text(encoding="utf-8")).get("prompt_sha256")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise ParseError(f"could not read the adapter manifest {path}: {exc}") from exc
+    now = prompt_fingerprint()
+    if recorded is not None and recorded != now:
+        raise ParseError(
+            f"the adapter in {adapter} was trained on prompts with sha256 {recorded}, but the "
+            f"checks' prompts now hash to {now}: retrain it (the command is in its manifest) or "
+            "restore the prompts it was trained on"
+        )

@@ -41,7 +41,14 @@ from dialogue.model.lora import (
 )
 from dialogue.model.training_forward import HiddenStates, hidden_states_at
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
-from dialogue.parsing._items import check_segments, check_targets, checks, item_prefix
+from dialogue.parsing._items import (
+    check_adapter_prompts,
+    check_segments,
+    check_targets,
+    checks,
+    item_prefix,
+    prompt_fingerprint,
+)
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
 
 
@@ -150,6 +157,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             "corpus_rows": len(rows),
             "examples": len(data),
             "checks": sum(len(ex.marks) for ex in data),
+            "prompt_sha256": prompt_fingerprint(),
         },
     )
     if args.dev_rows > 0:
@@ -182,6 +190,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
     and record it in its manifest."""
     from dialogue.model.torch_backend import load_model
 
+    check_adapter_prompts(out)
     model = load_model(threads=threads, adapter=out)
     rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))

@@ -164,7 +164,13 @@ def _target(expected: dict[str, Any]) -> object:
 
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.torch_backend import load_model, parser_adapter_dir
-    from dialogue.parsing import candidates, ground, grounding_decides, item_log_probs
+    from dialogue.parsing import (
+        candidates,
+        check_adapter_prompts,
+        ground,
+        grounding_decides,
+        item_log_probs,
+    )
     from dialogue.parsing.cases import load_cases
     from dialogue.parsing.training import synth
     from dialogue.parsing.training.adapter import row_inputs
@@ -183,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     adapter = args.adapter or parser_adapter_dir()
+    check_adapter_prompts(adapter)
     model = load_model(threads=args.threads, dtype=args.dtype, adapter=adapter)
     inputs: list[tuple[Any, Any, str, object]] = []
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)

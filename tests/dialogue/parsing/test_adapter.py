@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dialogue.model.lora import ADAPTER_FILE, MANIFEST_FILE
+from dialogue.parsing import check_adapter_prompts, prompt_fingerprint
 from dialogue.parsing.training.adapter import main
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
 from tests.paths import ROOT
@@ -31,6 +32,12 @@ def test_the_committed_adapter_matches_its_manifest() -> None:
     curve = manifest["loss_curve"]
     assert isinstance(curve, list) and curve[-1][0] == manifest["steps"]
     assert "dev_score" in manifest
+
+
+def test_the_committed_adapter_was_trained_on_the_prompts_the_checks_render() -> None:
+    """A template, or the code that fills it, changed without a retraining fails here."""
+    assert _manifest(SHIPPED)["prompt_sha256"] == prompt_fingerprint()
+    check_adapter_prompts(SHIPPED)  # raises on a mismatch
 
 
 def test_the_manifest_corpus_hash_is_reproduced_by_the_generator() -> None:
@@ -67,6 +74,7 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     manifest = _manifest(out)
     assert manifest["steps"] == 2 and len(manifest["loss_curve"]) == 1
     assert manifest["hyperparameters"]["batches"].startswith("grouped by length")
+    assert manifest["prompt_sha256"] == prompt_fingerprint()
     data = (out / ADAPTER_FILE).read_bytes()
     assert hashlib.sha256(data).hexdigest() == manifest["adapter_sha256"]
     model = load_model(dtype="float32", adapter=out)

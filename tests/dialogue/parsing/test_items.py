@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
+
+import pytest
 
 from dialogue.model.fake import ClassifyCall, FakeLanguageModel, PrepareCall
 from dialogue.parsing import (
@@ -12,9 +16,13 @@ from dialogue.parsing import (
     Calibration,
     ModelParser,
     ParseContext,
+    ParseError,
+    _items,
     candidates,
+    check_adapter_prompts,
     checks,
     distribution,
+    prompt_fingerprint,
 )
 from dialogue.parsing._items import check_targets, item_context, item_prefix, item_prompt
 from inference.domain import load_domain
@@ -58,6 +66,58 @@ def test_checks_cover_every_feature_and_location_after_the_clarity_check() -> No
     assert checks(FEATURES)[0].kind == "clear"
     assert [c.subject for c in checks(PLACES)][1:] == [loc.id for loc in DISH.locations]
     assert checks(CONFIRM)[1].replies == (" yes", " no", " unsure")
+
+
+def _changed_check_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Render every feature check with one word more, as an edited template would."""
+    real = _items.render
+
+    def edited(name: str, **variables: object) -> str:
+        text = real(name, **variables)
+        return text.replace("mattered?", "really mattered?") if name == "parse_item.j2" else text
+
+    monkeypatch.setattr(_items, "render", edited)
+    _items._check_text.cache_clear()
+
+
+def test_the_prompt_fingerprint_follows_the_checks_prompts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    before = prompt_fingerprint()
+    assert prompt_fingerprint() == before  # the same prompts, the same hash
+    _changed_check_line(monkeypatch)
+    try:
+        assert prompt_fingerprint() != before
+    finally:
+        monkeypatch.undo()
+        _items._check_text.cache_clear()
+    assert prompt_fingerprint() == before
+
+
+def _adapter_folder(tmp_path: Path, **manifest: object) -> Path:
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    return tmp_path
+
+
+def test_an_adapter_trained_on_other_prompts_is_refused_by_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    folder = _adapter_folder(tmp_path, prompt_sha256=prompt_fingerprint())
+    check_adapter_prompts(folder)
+    _changed_check_line(monkeypatch)
+    try:
+        with pytest.raises(ParseError, match="trained on prompts with sha256") as err:
+            check_adapter_prompts(folder)
+        assert str(folder) in str(err.value) and prompt_fingerprint() in str(err.value)
+    finally:
+        monkeypatch.undo()
+        _items._check_text.cache_clear()
+
+
+def test_an_adapter_from_before_the_prompt_hash_is_not_checked(tmp_path: Path) -> None:
+    check_adapter_prompts(_adapter_folder(tmp_path, adapter_file="adapter.safetensors"))
+    with pytest.raises(ParseError, match="could not read the adapter manifest"):
+        check_adapter_prompts(tmp_path / "missing")
 
 
 def test_features_distribution_is_the_product_of_independent_checks() -> None:
