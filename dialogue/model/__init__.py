@@ -15,6 +15,7 @@ importing this package never loads torch:
 runs in: "auto" is bfloat16 only on a CPU whose bfloat16 products are fast.
 """
 
+from dialogue.model._adapters import ADAPTER_FILE, MANIFEST_FILE
 from dialogue.model._precision import DTYPES, Dtype, fast_bfloat16, resolve_dtype
 from dialogue.model.fake import FakeLanguageModel, GenerateCall, ScoreCall
 from dialogue.model.seam import (
@@ -28,6 +29,8 @@ from dialogue.model.seam import (
 )
 
 __all__ = [
+    "ADAPTER_FILE",
+    "MANIFEST_FILE",
     "CHAT_ROLES",
     "DTYPES",
     "Dtype",

@@ -12,6 +12,10 @@ from dialogue.model._loading import saved_once
 
 logger = logging.getLogger(__name__)
 
+# An adapter's folder: the LoRA weights and the manifest that records how they were made.
+ADAPTER_FILE = "adapter.safetensors"
+MANIFEST_FILE = "manifest.json"
+
 
 def parser_adapter_dir() -> Path:
     """The shipped parser adapter's folder (`dialogue/adapters/parser-lora`)."""
@@ -28,7 +32,7 @@ def _read_adapter(directory: Path) -> tuple[Path, bytes, float, str]:
     import hashlib
     import json
 
-    manifest_path = directory / "manifest.json"
+    manifest_path = directory / MANIFEST_FILE
     try:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
         path = directory / str(manifest["adapter_file"])

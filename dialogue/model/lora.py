@@ -27,6 +27,7 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from dialogue.model._adapters import ADAPTER_FILE, MANIFEST_FILE
 from dialogue.model._precision import fast_bfloat16
 from dialogue.model.weights import sha256_file
 
@@ -35,8 +36,6 @@ TARGET_MODULES = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj"
 # the shuffled order: wide enough that a batch pads little, narrow enough that a batch still mixes
 # question kinds and styles (which length correlates with).
 LENGTH_WINDOW_BATCHES = 8
-ADAPTER_FILE = "adapter.safetensors"
-MANIFEST_FILE = "manifest.json"
 
 
 class TokenisedExample(Protocol):

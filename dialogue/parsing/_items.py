@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
+from dialogue.model import MANIFEST_FILE
 from dialogue.model.prompts import render
 from dialogue.model.seam import LanguageModel
 from dialogue.parsing._asked import (
@@ -243,7 +244,7 @@ def check_adapter_prompts(adapter: Path) -> None:
     """Raise `ParseError` if the adapter in `adapter` was trained on other prompts than the
     checks now render. A manifest without `prompt_sha256` (an adapter from before it was
     recorded) is not checked."""
-    path = adapter / "manifest.json"
+    path = adapter / MANIFEST_FILE
     try:
         recorded = json.loads(path.read_text(encoding="utf-8")).get("prompt_sha256")
     except (OSError, ValueError, AttributeError) as exc:

@@ -28,9 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from dialogue.model import resolve_dtype
+from dialogue.model import MANIFEST_FILE, resolve_dtype
 from dialogue.model.lora import (
-    MANIFEST_FILE,
     add_training_arguments,
     encoder,
     forward_precision,

@@ -38,7 +38,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from dialogue.model import DTYPES
+from dialogue.model import DTYPES, MANIFEST_FILE
 from dialogue.parsing._asked import Kind
 from dialogue.parsing._calibration import Calibration, route_of
 from dialogue.parsing._grounding import Grounding
@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     for answer in answers:
         if answer.fit is not None and answer.consults_model(setting.gate, setting.involved):
             rows[answer.fit.kind].append(answer.fit)
-    manifest = json.loads((adapter / "manifest.json").read_text(encoding="utf-8"))
+    manifest = json.loads((adapter / MANIFEST_FILE).read_text(encoding="utf-8"))
     provenance = {
         "dev": f"corpus.generate_corpus({args.rows}, seed {args.seed}, dev=True) and "
         f"synth.generate({args.synth}, seed {args.seed})",

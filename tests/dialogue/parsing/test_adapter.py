@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dialogue.model.lora import ADAPTER_FILE, MANIFEST_FILE
+from dialogue.model import ADAPTER_FILE, MANIFEST_FILE
 from dialogue.parsing import check_adapter_prompts, prompt_fingerprint
 from dialogue.parsing.training.adapter import main
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus

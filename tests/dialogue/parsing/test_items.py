@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -68,29 +70,30 @@ def test_checks_cover_every_feature_and_location_after_the_clarity_check() -> No
     assert checks(CONFIRM)[1].replies == (" yes", " no", " unsure")
 
 
-def _changed_check_line(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Render every feature check with one word more, as an edited template would."""
+@contextlib.contextmanager
+def _check_line_edited() -> Iterator[None]:
+    """Render every feature check with one word more, as an edited template would; the real
+    render, and the cached check lines, come back on leaving."""
     real = _items.render
 
     def edited(name: str, **variables: object) -> str:
         text = real(name, **variables)
         return text.replace("mattered?", "really mattered?") if name == "parse_item.j2" else text
 
-    monkeypatch.setattr(_items, "render", edited)
-    _items._check_text.cache_clear()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(_items, "render", edited)
+        _items._check_text.cache_clear()
+        try:
+            yield
+        finally:
+            _items._check_text.cache_clear()
 
 
-def test_the_prompt_fingerprint_follows_the_checks_prompts(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_the_prompt_fingerprint_follows_the_checks_prompts() -> None:
     before = prompt_fingerprint()
     assert prompt_fingerprint() == before  # the same prompts, the same hash
-    _changed_check_line(monkeypatch)
-    try:
+    with _check_line_edited():
         assert prompt_fingerprint() != before
-    finally:
-        monkeypatch.undo()
-        _items._check_text.cache_clear()
     assert prompt_fingerprint() == before
 
 
@@ -99,19 +102,13 @@ def _adapter_folder(tmp_path: Path, **manifest: object) -> Path:
     return tmp_path
 
 
-def test_an_adapter_trained_on_other_prompts_is_refused_by_name(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_an_adapter_trained_on_other_prompts_is_refused_by_name(tmp_path: Path) -> None:
     folder = _adapter_folder(tmp_path, prompt_sha256=prompt_fingerprint())
     check_adapter_prompts(folder)
-    _changed_check_line(monkeypatch)
-    try:
+    with _check_line_edited():
         with pytest.raises(ParseError, match="trained on prompts with sha256") as err:
             check_adapter_prompts(folder)
         assert str(folder) in str(err.value) and prompt_fingerprint() in str(err.value)
-    finally:
-        monkeypatch.undo()
-        _items._check_text.cache_clear()
 
 
 def test_an_adapter_from_before_the_prompt_hash_is_not_checked(tmp_path: Path) -> None:

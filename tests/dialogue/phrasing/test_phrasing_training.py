@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dialogue.model.lora import ADAPTER_FILE, MANIFEST_FILE
+from dialogue.model import ADAPTER_FILE, MANIFEST_FILE
 from dialogue.phrasing import validate
 from dialogue.phrasing._wordings import wordings
 from dialogue.phrasing.training.adapter import main
