@@ -24,11 +24,17 @@ DATASETS = ROOT / "evals" / "datasets"
 # The held-out domains of unseen.jsonl: files in the shipped domain format, never shipped.
 HELD_OUT_DOMAINS = DATASETS / "domains"
 FILES = ("handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl", "unseen.jsonl")
+# The hand-written dev set (evals/dev), which chooses between adapters: the same format and
+# labelling rules, so the same checks; its own in test_dev_set.py. Named from evals/.
+DEV_SET = "dev/handwritten.jsonl"
+DEV_DOMAINS = ROOT / "evals" / "dev" / "domains"
+CHECKED = (*FILES, DEV_SET)
 MINIMUM = {
     "handwritten.jsonl": 300,
     "adversarial.jsonl": 170,
     "hostile.jsonl": 220,
     "unseen.jsonl": 240,
+    DEV_SET: 200,
 }
 
 CASE_KEYS = {"id", "domain", "object", "question", "answer", "expected"}
@@ -51,7 +57,8 @@ def _no_constants(name: str) -> Any:
 
 @cache
 def load_cases(filename: str) -> tuple[dict[str, Any], ...]:
-    raw = (DATASETS / filename).read_bytes()
+    path = ROOT / "evals" / filename if "/" in filename else DATASETS / filename
+    raw = path.read_bytes()
     text = raw.decode("utf-8")  # strict: invalid UTF-8 fails here
     assert text.endswith("\n"), f"{filename} must end with a newline"
     cases = []
@@ -71,20 +78,20 @@ def load_cases(filename: str) -> tuple[dict[str, Any], ...]:
 
 @cache
 def domain(name: str) -> Domain:
-    return load_domain(name, extra_dirs=(HELD_OUT_DOMAINS,))
+    return load_domain(name, extra_dirs=(HELD_OUT_DOMAINS, DEV_DOMAINS))
 
 
 def _where(filename: str, case: dict[str, Any]) -> str:
     return f"{filename}:{case.get('id', '?')}"
 
 
-@pytest.mark.parametrize("filename", FILES)
+@pytest.mark.parametrize("filename", CHECKED)
 def test_file_parses_and_meets_minimum_count(filename: str) -> None:
     cases = load_cases(filename)
     assert len(cases) >= MINIMUM[filename]
 
 
-@pytest.mark.parametrize("filename", FILES)
+@pytest.mark.parametrize("filename", CHECKED)
 def test_every_case_has_the_schema(filename: str) -> None:
     for case in load_cases(filename):
         where = _where(filename, case)
@@ -143,7 +150,7 @@ def test_every_case_has_the_schema(filename: str) -> None:
             assert value in question["locations"], f"{where}: {value!r} not offered"
 
 
-@pytest.mark.parametrize("filename", FILES)
+@pytest.mark.parametrize("filename", CHECKED)
 def test_cases_match_their_domain(filename: str) -> None:
     for case in load_cases(filename):
         where = _where(filename, case)
@@ -166,7 +173,7 @@ def test_cases_match_their_domain(filename: str) -> None:
             assert question["locations"] == offered, f"{where}: locations differ from domain"
 
 
-@pytest.mark.parametrize("filename", FILES)
+@pytest.mark.parametrize("filename", CHECKED)
 def test_ids_are_unique_within_file(filename: str) -> None:
     ids = Counter(case["id"] for case in load_cases(filename))
     assert not [i for i, n in ids.items() if n > 1]
@@ -174,7 +181,7 @@ def test_ids_are_unique_within_file(filename: str) -> None:
 
 def test_ids_are_unique_across_files() -> None:
     seen: dict[str, str] = {}
-    for filename in FILES:
+    for filename in CHECKED:
         for case in load_cases(filename):
             assert case["id"] not in seen, f"{case['id']} in {seen.get(case['id'])} and {filename}"
             seen[case["id"]] = filename
@@ -207,7 +214,7 @@ def test_adversarial_answers_are_all_different() -> None:
 
 def test_no_answer_is_shared_between_files() -> None:
     owner: dict[str, str] = {}
-    for filename in FILES:
+    for filename in CHECKED:
         for answer in {case["answer"] for case in load_cases(filename)}:
             assert answer not in owner, f"{answer[:60]!r} in {owner.get(answer)} and {filename}"
             owner[answer] = filename
@@ -232,7 +239,7 @@ def test_answers_not_in_english_are_unclear_in_every_set() -> None:
     and a case tagged non-english is labelled so (seven, then sixteen, adversarial cases were
     once labelled by their content)."""
     flagged = 0
-    for filename in FILES:
+    for filename in CHECKED:
         for case in load_cases(filename):
             foreign = _looks_not_english(case["answer"])
             flagged += foreign

@@ -1,4 +1,5 @@
-"""No held-out eval answer appears in the data the parser's calibration was fit on."""
+"""No held-out eval answer, and no answer of the hand-written dev set, appears in the data the
+parser's adapter and calibration were fit on."""
 
 from __future__ import annotations
 
@@ -11,12 +12,17 @@ from dialogue.parsing.training.synth import generate
 from tests.paths import ROOT
 
 EVAL_FILES = sorted(p.name for p in (ROOT / "evals" / "datasets").glob("*.jsonl"))
+# The eval sets, then the dev set: no training draw may hold an answer of either.
+HELD_OUT_FILES = [ROOT / "evals" / "datasets" / name for name in EVAL_FILES] + sorted(
+    (ROOT / "evals" / "dev").glob("*.jsonl")
+)
 
 
 def test_every_eval_set_is_checked():
     assert {"handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl", "unseen.jsonl"} <= set(
         EVAL_FILES
     )
+    assert ROOT / "evals" / "dev" / "handwritten.jsonl" in HELD_OUT_FILES
 
 
 def norm(text: str) -> str:
@@ -31,10 +37,10 @@ def test_no_eval_answer_is_in_the_training_data():
         for seed in (7, 0, 1)
         for row in generate(2000 if seed != 7 else 300, np.random.default_rng(seed))
     }
-    for name in EVAL_FILES:
-        for line in (ROOT / "evals" / "datasets" / name).read_text().splitlines():
+    for path in HELD_OUT_FILES:
+        for line in path.read_text().splitlines():
             answer = norm(json.loads(line)["answer"])
-            assert answer not in training, f"{name}: {answer!r} is also a training answer"
+            assert answer not in training, f"{path.name}: {answer!r} is also a training answer"
 
 
 def test_the_calibration_records_its_provenance():
@@ -43,18 +49,18 @@ def test_the_calibration_records_its_provenance():
     assert "seed" in text and "sha256" in text
 
 
-def _eval_answers() -> dict[str, str]:
+def _held_out_answers() -> dict[str, str]:
     out = {}
-    for name in EVAL_FILES:
-        for line in (ROOT / "evals" / "datasets" / name).read_text().splitlines():
-            out[norm(json.loads(line)["answer"])] = name
+    for path in HELD_OUT_FILES:
+        for line in path.read_text().splitlines():
+            out[norm(json.loads(line)["answer"])] = path.relative_to(ROOT / "evals").as_posix()
     return out
 
 
 def test_no_eval_answer_is_in_the_fine_tuning_corpus():
     from dialogue.parsing.training.corpus import generate_corpus
 
-    evals = _eval_answers()
+    evals = _held_out_answers()
     # The shipped adapter's draw (its manifest's rows and seed), another seed, and dev.
     rows = generate_corpus(*_shipped_draw("parser-lora"))
     rows += generate_corpus(1500, np.random.default_rng(1))

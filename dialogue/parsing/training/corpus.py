@@ -13,7 +13,8 @@ hostile ones (always labelled unclear).
 Held out, three ways:
 - a share of the concepts (`is_dev_concept`) never appears in training rows; dev rows use only
   those, so the dev score measures generalisation to unseen concepts;
-- no answer of an eval set (`evals/datasets/*.jsonl`) is ever emitted (`held_out_answers`);
+- no answer of an eval set (`evals/datasets/*.jsonl`), nor of the hand-written dev set
+  (`evals/dev/*.jsonl`), is ever emitted (`held_out_answers`);
 - no row mentions a word of the eval sets' held-out concepts (`unseen_concepts.json`), checked on
   every row at generation time.
 

@@ -29,6 +29,9 @@ from inference.domain import Domain, DomainObject, load_domain, parse_domain
 # The shipped eval sets, held out of every draw. A checkout and an install both put `evals/`
 # beside `dialogue/`, so the folder is found from here without importing `evals`.
 HELD_OUT_DIR = Path(__file__).resolve().parents[3] / "evals" / "datasets"
+# The hand-written dev set, which chooses between adapters and recipes: held out of every draw
+# too, so that it scores answers no adapter was trained on.
+DEV_SET_DIR = HELD_OUT_DIR.parent / "dev"
 
 EXTRA_DOMAINS: tuple[dict[str, Any], ...] = (
     {
@@ -426,14 +429,16 @@ def normalise_answer(text: str) -> str:
 
 
 @cache
-def held_out_answers(folder: Path = HELD_OUT_DIR) -> frozenset[str]:
-    """Every answer of the eval sets in `folder`, normalised: never part of training data."""
+def held_out_answers(folder: Path = HELD_OUT_DIR, dev_folder: Path = DEV_SET_DIR) -> frozenset[str]:
+    """Every answer of the eval sets in `folder` and of the dev set in `dev_folder` (where it
+    exists), normalised: never part of training data."""
     paths = sorted(folder.glob("*.jsonl")) if folder.is_dir() else []
     if not paths:
         raise ParseError(
             f"no held-out eval sets (*.jsonl) in {folder}: training answers must be drawn "
             "knowing which answers the evals hold out"
         )
+    paths += sorted(dev_folder.glob("*.jsonl")) if dev_folder.is_dir() else []
     out: set[str] = set()
     for path in paths:
         for line in path.read_text(encoding="utf-8").splitlines():
