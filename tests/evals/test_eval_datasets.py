@@ -7,78 +7,35 @@ See evals/datasets/README.md for what each file measures.
 
 from __future__ import annotations
 
-import json
 import re
 from collections import Counter
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from evals.parse_eval import load_cases as load_eval_cases
-from inference.domain import Domain, load_domain, shipped_domain_names
+from inference.domain import load_domain, shipped_domain_names
+from tests.evals.dataset_checks import (
+    CASE_KEYS,
+    CATEGORIES,
+    CHECKED,
+    DATASETS,
+    EXPECTED_FOR,
+    HELD_OUT_DOMAINS,
+    MINIMUM,
+    QUESTION_KEYS,
+    YES_NO,
+    check_covers_every_kind,
+    check_domain_files_are_new,
+    check_tagged_and_all_different,
+    domain,
+    held_out_concepts,
+    load_cases,
+    parser_vocabulary_files,
+    term_pattern,
+)
 from tests.paths import ROOT
-
-DATASETS = ROOT / "evals" / "datasets"
-# The held-out domains of unseen.jsonl: files in the shipped domain format, never shipped.
-HELD_OUT_DOMAINS = DATASETS / "domains"
-FILES = ("handwritten.jsonl", "adversarial.jsonl", "hostile.jsonl", "unseen.jsonl")
-# The hand-written dev set (evals/dev), which chooses between adapters: the same format and
-# labelling rules, so the same checks; its own in test_dev_set.py. Named from evals/.
-DEV_SET = "dev/handwritten.jsonl"
-DEV_DOMAINS = ROOT / "evals" / "dev" / "domains"
-CHECKED = (*FILES, DEV_SET)
-MINIMUM = {
-    "handwritten.jsonl": 300,
-    "adversarial.jsonl": 170,
-    "hostile.jsonl": 220,
-    "unseen.jsonl": 240,
-    DEV_SET: 200,
-}
-
-CASE_KEYS = {"id", "domain", "object", "question", "answer", "expected"}
-# Optional per-case tag: what makes the answer hard (see evals/datasets/README.md).
-CATEGORIES = {
-    "plain", "synonym", "value-word", "location-phrase", "negation", "double-negation",
-    "complement", "self-correction", "two-part", "none-all", "hedge", "typo", "rambling",
-    "non-english", "incidental", "dismissed", "no-answer", "needs-context",
-}  # fmt: skip
-QUESTION_KEYS = {"features": {"kind", "features"}, "confirm": {"kind", "text"},
-                 "location": {"kind", "locations"}}  # fmt: skip
-# Which kind of expected label each question kind admits, besides {"unclear": true}.
-EXPECTED_FOR = {"features": "features", "confirm": "answer", "location": "location"}
-YES_NO = {"yes", "no", "unsure"}
-
-
-def _no_constants(name: str) -> Any:
-    raise ValueError(f"non-standard JSON constant {name}")
-
-
-@cache
-def load_cases(filename: str) -> tuple[dict[str, Any], ...]:
-    path = ROOT / "evals" / filename if "/" in filename else DATASETS / filename
-    raw = path.read_bytes()
-    text = raw.decode("utf-8")  # strict: invalid UTF-8 fails here
-    assert text.endswith("\n"), f"{filename} must end with a newline"
-    cases = []
-    # Split on "\n" only: str.splitlines would also split on U+2028 and friends inside answers.
-    for number, line in enumerate(text[:-1].split("\n"), 1):
-        assert line.strip(), f"{filename}:{number}: blank line"
-        try:
-            # json.loads is strict by default: raw control characters in strings are rejected,
-            # so they must be written escaped ("\\u0000").
-            case = json.loads(line, parse_constant=_no_constants)
-        except ValueError as exc:
-            pytest.fail(f"{filename}:{number}: not valid JSON: {exc}")
-        assert isinstance(case, dict), f"{filename}:{number}: not a JSON object"
-        cases.append(case)
-    return tuple(cases)
-
-
-@cache
-def domain(name: str) -> Domain:
-    return load_domain(name, extra_dirs=(HELD_OUT_DOMAINS, DEV_DOMAINS))
 
 
 def _where(filename: str, case: dict[str, Any]) -> str:
@@ -268,61 +225,21 @@ UNSEEN_REQUIRED_CATEGORIES = (
     "incidental",
 )  # fmt: skip
 
-# Where the parser's own vocabulary lives: none of the held-out concepts may appear there. Globs,
-# so that the check follows the lexicon when it moves into a data file (dialogue/vocabulary*).
-PARSER_VOCABULARY_GLOBS = (
-    "dialogue/lexicon.*",
-    "dialogue/vocabulary*",
-    "dialogue/**/vocabulary*",
-    "prompts/*.j2",
-    # the generators of training and calibration answers, wherever training code lives
-    "dialogue/parsing/training",
-    "inference/domains/*.json",
-)
-
 
 def _held_out_domain_files() -> list[Path]:
     return sorted(HELD_OUT_DOMAINS.glob("*.json"))
 
 
-def _concepts() -> dict[str, dict[str, list[str]]]:
-    raw = json.loads((DATASETS / "unseen_concepts.json").read_text(encoding="utf-8"))
-    return {k: v for k, v in raw.items() if not k.startswith("_")}
-
-
-def _parser_vocabulary_files() -> list[Path]:
-    found: set[Path] = set()
-    for pattern in PARSER_VOCABULARY_GLOBS:
-        for path in ROOT.glob(pattern):
-            if path.is_dir():  # a vocabulary folder: every file in it
-                found.update(p for p in path.rglob("*") if p.is_file())
-            elif path.is_file():
-                found.add(path)
-    return sorted(found)
-
-
-def _term_pattern(term: str) -> re.Pattern[str]:
-    """A whole-word, case-blind match; spaces, hyphens and underscores match each other."""
-    words = [re.escape(w) for w in re.split(r"[\s_-]+", term.strip()) if w]
-    return re.compile(r"(?<![a-z0-9])" + r"[\s_-]+".join(words) + r"(?![a-z0-9])", re.IGNORECASE)
-
-
 def test_term_pattern_matches_whole_words_only() -> None:
-    assert _term_pattern("sun").search("in full Sun.")
-    assert not _term_pattern("sun").search("sunday lunch")
-    assert _term_pattern("pet safe").search('"pet-safe"')
-    assert _term_pattern("use by").search("the use_by date")
-    assert not _term_pattern("dose").search("closed")
+    assert term_pattern("sun").search("in full Sun.")
+    assert not term_pattern("sun").search("sunday lunch")
+    assert term_pattern("pet safe").search('"pet-safe"')
+    assert term_pattern("use by").search("the use_by date")
+    assert not term_pattern("dose").search("closed")
 
 
 def test_held_out_domains_are_valid_and_not_shipped() -> None:
-    files = _held_out_domain_files()
-    assert len(files) >= 4, [f.name for f in files]
-    shipped = set(shipped_domain_names())
-    for path in files:
-        dom = load_domain(path)  # the domain's own validation
-        assert dom.name == path.stem, f"{path.name}: name {dom.name!r} differs from the file name"
-        assert dom.name not in shipped, f"{dom.name} is also a shipped domain"
+    check_domain_files_are_new(_held_out_domain_files(), set(shipped_domain_names()), least=4)
 
 
 def test_unseen_covers_four_held_out_domains_and_every_kind() -> None:
@@ -331,43 +248,20 @@ def test_unseen_covers_four_held_out_domains_and_every_kind() -> None:
     per_domain = Counter(case["domain"] for case in cases)
     assert len(per_domain) >= 4, per_domain
     assert set(per_domain) <= held_out, f"domains outside {HELD_OUT_DOMAINS}: {per_domain}"
-    kinds = Counter((case["domain"], case["question"]["kind"]) for case in cases)
-    for name in per_domain:
-        for kind, least in (("features", 25), ("confirm", 12), ("location", 15)):
-            assert kinds[name, kind] >= least, f"only {kinds[name, kind]} {kind} cases for {name}"
-        offered = {loc.id for loc in domain(name).locations}
-        named = {
-            case["expected"]["location"]
-            for case in cases
-            if case["domain"] == name and "location" in case["expected"]
-        }
-        assert named == offered, f"{name}: no case expects {sorted(offered - named)}"
-    unclear = sum(1 for case in cases if case["expected"] == {"unclear": True})
-    assert 0.05 * len(cases) <= unclear <= 0.12 * len(cases), f"{unclear} of {len(cases)}"
+    check_covers_every_kind(cases)
 
 
-def test_unseen_cases_are_tagged_with_every_hard_category() -> None:
+def test_unseen_cases_are_tagged_with_every_hard_category_and_all_different() -> None:
     cases = load_cases("unseen.jsonl")
-    untagged = [case["id"] for case in cases if "category" not in case]
-    assert not untagged, untagged
+    # Non-English answers are read as unclear in this set too (the README's rule).
+    check_tagged_and_all_different(cases)
     counts = Counter(case["category"] for case in cases)
     for category in UNSEEN_REQUIRED_CATEGORIES:
         assert counts[category] >= 4, f"only {counts[category]} {category!r} cases"
-    # Non-English answers are read as unclear in this set (the README's rule).
-    for case in cases:
-        if case["category"] in ("non-english", "no-answer", "needs-context"):
-            assert case["expected"] == {"unclear": True}, case["id"]
-
-
-def test_unseen_answers_are_all_different() -> None:
-    answers = Counter(
-        " ".join(case["answer"].casefold().split()) for case in load_cases("unseen.jsonl")
-    )
-    assert not [a for a, n in answers.items() if n > 1]
 
 
 def test_every_held_out_feature_lists_its_concept_words() -> None:
-    concepts = _concepts()
+    concepts = held_out_concepts()
     for path in _held_out_domain_files():
         dom = load_domain(path)
         assert dom.name in concepts, f"unseen_concepts.json has no entry for {dom.name}"
@@ -379,7 +273,7 @@ def test_every_held_out_feature_lists_its_concept_words() -> None:
 
 def test_no_held_out_concept_is_in_the_parser_vocabulary() -> None:
     """The held-out guarantee: the new domains' features are concepts the parser was never given."""
-    files = _parser_vocabulary_files()
+    files = parser_vocabulary_files()
     names = {path.relative_to(ROOT).as_posix() for path in files}
     assert any(n.startswith("prompts/") for n in names), "no prompt templates found"
     assert any(n.startswith("dialogue/parsing/training/") for n in names), "no generator found"
@@ -387,11 +281,11 @@ def test_no_held_out_concept_is_in_the_parser_vocabulary() -> None:
     texts = {path: path.read_text(encoding="utf-8") for path in files}
     hits = [
         f"{domain_name}.{feature}: {term!r} in {path.relative_to(ROOT)}"
-        for domain_name, features in _concepts().items()
+        for domain_name, features in held_out_concepts().items()
         for feature, terms in features.items()
         for term in terms
         for path, text in texts.items()
-        if _term_pattern(term).search(text)
+        if term_pattern(term).search(text)
     ]
     assert not hits, "\n".join(hits)
 

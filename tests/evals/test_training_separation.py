@@ -49,7 +49,7 @@ def test_the_calibration_records_its_provenance():
     assert "seed" in text and "sha256" in text
 
 
-def _held_out_answers() -> dict[str, str]:
+def _file_of_each_held_out_answer() -> dict[str, str]:
     out = {}
     for path in HELD_OUT_FILES:
         for line in path.read_text().splitlines():
@@ -60,14 +60,51 @@ def _held_out_answers() -> dict[str, str]:
 def test_no_eval_answer_is_in_the_fine_tuning_corpus():
     from dialogue.parsing.training.corpus import generate_corpus
 
-    evals = _held_out_answers()
+    held_out = _file_of_each_held_out_answer()
     # The shipped adapter's draw (its manifest's rows and seed), another seed, and dev.
     rows = generate_corpus(*_shipped_draw("parser-lora"))
     rows += generate_corpus(1500, np.random.default_rng(1))
     rows += generate_corpus(500, np.random.default_rng(0), dev=True)
     for row in rows:
         answer = norm(row["answer"])
-        assert answer not in evals, f"{evals[answer]}: {answer!r} is also a corpus answer"
+        assert answer not in held_out, f"{held_out[answer]}: {answer!r} is also a corpus answer"
+
+
+def test_no_recorded_draw_held_a_dev_answer(tmp_path):
+    """Every draw now skips the dev set's answers, so the checks above cannot see one. These are
+    the draws that shipped files and figures were made from, drawn again with the eval sets held
+    out but not the dev set: they are still the recorded draws, and none holds a dev answer. Had
+    one held it, skipping it would have changed the draw under the shipped adapter or figure."""
+    from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
+    from dialogue.parsing.training.synth import held_out_answers, rows_hash
+
+    evals_only = held_out_answers(dev_folder=tmp_path)
+    adapters = ROOT / "dialogue" / "adapters"
+    manifest = json.loads((adapters / "parser-lora" / "manifest.json").read_text())
+    calibration = json.loads((adapters / "parse_calibration_items.json").read_text())["provenance"]
+    rows, rng = _shipped_draw("parser-lora")
+    trained = generate_corpus(rows, rng, held_out=evals_only)
+    assert corpus_hash(trained) == manifest["corpus_sha256"]
+    # The calibration's fit: fit_items --rows 600 --synth 600 --seed 2000.
+    seed = int(calibration["seed"])
+    fit_dev = generate_corpus(600, np.random.default_rng(seed), dev=True, held_out=evals_only)
+    assert corpus_hash(fit_dev) == calibration["dev_sha256"]
+    fit_synth = generate(600, np.random.default_rng(seed), evals_only)
+    assert rows_hash(fit_synth) == calibration["synth_sha256"]
+    # The generator dev answers behind the adapters' dev scores (--score-only --seed 0, 1, 2).
+    scored = [
+        generate_corpus(300, np.random.default_rng(1000 + s), dev=True, held_out=evals_only)
+        for s in (0, 1, 2)
+    ]
+    assert corpus_hash(scored[0]) == manifest["dev_corpus"]["sha256"]
+    # The few-shot stage's calibration (parse_calibration.json: --n 300 --seed 7).
+    few_shot = generate(300, np.random.default_rng(7), evals_only)
+    dev_file = ROOT / "evals" / "dev" / "handwritten.jsonl"
+    dev_answers = {norm(json.loads(line)["answer"]) for line in dev_file.read_text().splitlines()}
+    assert len(dev_answers) >= 200
+    for draw in (trained, fit_dev, fit_synth, *scored, few_shot):
+        for row in draw:
+            assert norm(row["answer"]) not in dev_answers, f"{row['answer']!r} is a dev answer"
 
 
 def _shipped_draw(adapter: str) -> tuple[int, np.random.Generator]:

@@ -6,8 +6,9 @@ nothing is tuned to one vocabulary. Randomness comes from an injected `numpy.ran
 
     python -m dialogue.parsing.training.synth --n 600 --seed 0 --out runs/synth-dev.jsonl
 
-No answer of the shipped eval sets (`evals/datasets/*.jsonl`) is ever drawn: they are read as
-files, not imported, so this training code depends on nothing in `evals`.
+No answer of the shipped eval sets (`evals/datasets/*.jsonl`), nor of the hand-written dev set
+(`evals/dev/*.jsonl`), is ever drawn: they are read as files, not imported, so this training
+code depends on nothing in `evals`.
 """
 
 from __future__ import annotations
@@ -383,8 +384,8 @@ def generate(
 ) -> list[dict[str, Any]]:
     """`n` cases in the eval-case schema, spread over domains and question kinds.
 
-    An answer in `held_out` (normalised; by default every answer of the shipped eval sets) is
-    drawn again.
+    An answer in `held_out` (normalised; by default every answer of the shipped eval sets and
+    of the dev set) is drawn again.
     """
     domains = all_domains()
     if held_out is None:
@@ -419,7 +420,7 @@ def generate(
             text, expected = location_answer(rng, domain, offered_locs)
             question = {"kind": "location", "locations": dict(offered_locs)}
         if normalise_answer(text) in held_out:
-            continue  # the eval sets stay held out: an answer they contain is drawn again
+            continue  # the eval and dev sets stay held out: an answer they hold is drawn again
         rows.append({**base, "question": question, "answer": text, "expected": expected})
     return rows
 
@@ -430,15 +431,20 @@ def normalise_answer(text: str) -> str:
 
 @cache
 def held_out_answers(folder: Path = HELD_OUT_DIR, dev_folder: Path = DEV_SET_DIR) -> frozenset[str]:
-    """Every answer of the eval sets in `folder` and of the dev set in `dev_folder` (where it
-    exists), normalised: never part of training data."""
+    """Every answer of the eval sets in `folder` and of the dev set in `dev_folder`,
+    normalised: never part of training data."""
     paths = sorted(folder.glob("*.jsonl")) if folder.is_dir() else []
     if not paths:
         raise ParseError(
             f"no held-out eval sets (*.jsonl) in {folder}: training answers must be drawn "
             "knowing which answers the evals hold out"
         )
-    paths += sorted(dev_folder.glob("*.jsonl")) if dev_folder.is_dir() else []
+    if not dev_folder.is_dir():
+        raise ParseError(
+            f"no dev set folder {dev_folder}: training answers must be drawn knowing which "
+            "answers the dev set holds out"
+        )
+    paths += sorted(dev_folder.glob("*.jsonl"))
     out: set[str] = set()
     for path in paths:
         for line in path.read_text(encoding="utf-8").splitlines():
@@ -463,7 +469,8 @@ def main(argv: list[str] | None = None) -> int:
         "--held-out",
         type=Path,
         default=HELD_OUT_DIR,
-        help="folder of eval sets (*.jsonl) whose answers are never drawn",
+        help="folder of eval sets (*.jsonl) whose answers are never drawn (the dev set's, "
+        "in evals/dev, never are either)",
     )
     args = parser.parse_args(argv)
     rows = generate(args.n, np.random.default_rng(args.seed), held_out_answers(args.held_out))
