@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 
+from evals.parse_eval import load_cases as load_eval_cases
 from inference.domain import Domain, load_domain
 from tests.paths import ROOT
 
@@ -155,3 +156,14 @@ def check_tagged_and_all_different(cases: Sequence[dict[str, Any]]) -> None:
             assert case["expected"] == {"unclear": True}, case["id"]
     answers = Counter(normalise(case["answer"]) for case in cases)
     assert not [a for a, n in answers.items() if n > 1]
+
+
+def check_loader_finds_domains(dataset: Path) -> None:
+    """`clarify eval parse` reads every case of `dataset` with its domain's places and values:
+    it looks for domains beside the dataset, and without them would take the objects' own
+    values for the only ones."""
+    for case in load_eval_cases(dataset):
+        dom = domain(case.domain)
+        assert dict(case.context.locations) == {loc.id: loc.label for loc in dom.locations}
+        values = {f.name: f.values for f in dom.features}
+        assert dict(case.context.feature_values) == values, case.id

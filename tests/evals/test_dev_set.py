@@ -12,7 +12,6 @@ from collections import Counter
 from pathlib import Path
 
 from dialogue.parsing.training.synth import held_out_answers, normalise_answer
-from evals.parse_eval import load_cases as load_eval_cases
 from inference.domain import load_domain, shipped_domain_names
 from tests.evals.dataset_checks import (
     DEV_DOMAINS,
@@ -21,8 +20,8 @@ from tests.evals.dataset_checks import (
     HELD_OUT_DOMAINS,
     check_covers_every_kind,
     check_domain_files_are_new,
+    check_loader_finds_domains,
     check_tagged_and_all_different,
-    domain,
     held_out_concepts,
     load_cases,
     normalise,
@@ -106,10 +105,4 @@ def test_the_corpus_skips_dev_answers() -> None:
 
 
 def test_the_eval_loader_finds_the_dev_domains() -> None:
-    """`clarify eval parse` looks for domains beside the dataset; without them it would read
-    the cases with the objects' own values as the only ones."""
-    for case in load_eval_cases(ROOT / "evals" / DEV_SET):
-        dom = domain(case.domain)
-        assert dict(case.context.locations) == {loc.id: loc.label for loc in dom.locations}
-        values = {f.name: f.values for f in dom.features}
-        assert dict(case.context.feature_values) == values, case.id
+    check_loader_finds_domains(ROOT / "evals" / DEV_SET)

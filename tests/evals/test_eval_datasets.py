@@ -14,7 +14,6 @@ from typing import Any
 
 import pytest
 
-from evals.parse_eval import load_cases as load_eval_cases
 from inference.domain import load_domain, shipped_domain_names
 from tests.evals.dataset_checks import (
     CASE_KEYS,
@@ -28,6 +27,7 @@ from tests.evals.dataset_checks import (
     YES_NO,
     check_covers_every_kind,
     check_domain_files_are_new,
+    check_loader_finds_domains,
     check_tagged_and_all_different,
     domain,
     held_out_concepts,
@@ -291,9 +291,4 @@ def test_no_held_out_concept_is_in_the_parser_vocabulary() -> None:
 
 
 def test_the_eval_loader_finds_the_held_out_domains() -> None:
-    cases = load_eval_cases(DATASETS / "unseen.jsonl")
-    for case in cases:
-        dom = domain(case.domain)
-        assert dict(case.context.locations) == {loc.id: loc.label for loc in dom.locations}
-        values = {f.name: f.values for f in dom.features}
-        assert dict(case.context.feature_values) == values, case.id
+    check_loader_finds_domains(DATASETS / "unseen.jsonl")

@@ -27,10 +27,8 @@ files as data and imports nothing from `evals`.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import re
-from collections.abc import Sequence
 from dataclasses import replace
 from functools import cache
 from pathlib import Path
@@ -49,7 +47,12 @@ from dialogue.parsing.training.domains import (
     pick,
 )
 from dialogue.parsing.training.phrases import CONFIRM_TEXTS, NOUNS
-from dialogue.parsing.training.synth import HELD_OUT_DIR, held_out_answers, normalise_answer
+from dialogue.parsing.training.synth import (
+    HELD_OUT_DIR,
+    held_out_answers,
+    normalise_answer,
+    rows_hash,
+)
 
 # Share of domains whose places are household ones (the phrasing corpus, which shares the
 # domain maker, keeps its own layouts).
@@ -188,9 +191,9 @@ def generate_corpus(
     return rows
 
 
-def corpus_hash(rows: Sequence[dict[str, Any]]) -> str:
-    text = "\n".join(json.dumps(r, sort_keys=True) for r in rows)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+# The corpus's rows are hashed as the calibration's templated rows are: one function, so a
+# manifest's corpus_sha256 and a calibration's synth_sha256 mean the same thing.
+corpus_hash = rows_hash
 
 
 def main(argv: list[str] | None = None) -> int:
