@@ -62,8 +62,9 @@ def test_no_eval_answer_is_in_the_fine_tuning_corpus():
 
     held_out = _file_of_each_held_out_answer()
     # The shipped adapter's draw (its manifest's rows and seed), another seed, and dev.
-    rows = generate_corpus(*_shipped_draw("parser-lora"))
+    rows = generate_corpus(*_shipped_draw("parser-lora"), recipe=_shipped_recipe())
     rows += generate_corpus(1500, np.random.default_rng(1))
+    rows += generate_corpus(1500, np.random.default_rng(1), recipe=2)
     rows += generate_corpus(500, np.random.default_rng(0), dev=True)
     for row in rows:
         answer = norm(row["answer"])
@@ -83,7 +84,7 @@ def test_no_recorded_draw_held_a_dev_answer(tmp_path):
     manifest = json.loads((adapters / "parser-lora" / "manifest.json").read_text())
     calibration = json.loads((adapters / "parse_calibration_items.json").read_text())["provenance"]
     rows, rng = _shipped_draw("parser-lora")
-    trained = generate_corpus(rows, rng, held_out=evals_only)
+    trained = generate_corpus(rows, rng, held_out=evals_only, recipe=_shipped_recipe())
     assert corpus_hash(trained) == manifest["corpus_sha256"]
     # The calibration's fit: fit_items --rows 600 --synth 600 --seed 2000.
     seed = int(calibration["seed"])
@@ -107,10 +108,19 @@ def test_no_recorded_draw_held_a_dev_answer(tmp_path):
             assert norm(row["answer"]) not in dev_answers, f"{row['answer']!r} is a dev answer"
 
 
+def _manifest(adapter: str) -> dict:
+    return json.loads((ROOT / "dialogue" / "adapters" / adapter / "manifest.json").read_text())
+
+
 def _shipped_draw(adapter: str) -> tuple[int, np.random.Generator]:
     """The corpus rows and the generator a shipped adapter was trained on, by its manifest."""
-    manifest = json.loads((ROOT / "dialogue" / "adapters" / adapter / "manifest.json").read_text())
+    manifest = _manifest(adapter)
     return int(manifest["corpus_rows"]), np.random.default_rng(int(manifest["seed"]))
+
+
+def _shipped_recipe() -> int:
+    """The corpus recipe of the shipped parser adapter (those from before recipes: 1)."""
+    return int(_manifest("parser-lora").get("corpus_recipe", 1))
 
 
 def _held_out_patterns() -> list[tuple[str, re.Pattern[str]]]:
@@ -141,7 +151,8 @@ def test_no_held_out_concept_word_is_in_the_fine_tuning_corpus():
     from dialogue.parsing.training.corpus import generate_corpus
 
     patterns = _held_out_patterns()
-    rows = generate_corpus(*_shipped_draw("parser-lora"))
+    rows = generate_corpus(*_shipped_draw("parser-lora"), recipe=_shipped_recipe())
+    rows += generate_corpus(1500, np.random.default_rng(1), recipe=2)
     rows += generate_corpus(300, np.random.default_rng(0), dev=True)
     for row in rows:
         text = json.dumps(row)

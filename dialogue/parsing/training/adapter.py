@@ -48,7 +48,7 @@ from dialogue.parsing._items import (
     item_prefix,
     prompt_fingerprint,
 )
-from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
+from dialogue.parsing.training.corpus import RECIPES, corpus_hash, generate_corpus
 
 
 def row_inputs(row: dict[str, Any]) -> tuple[Asked, ParseContext]:
@@ -141,7 +141,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     started = time.perf_counter()
     torch.manual_seed(args.seed)
-    rows = generate_corpus(args.rows, np.random.default_rng(args.seed))
+    rows = generate_corpus(args.rows, np.random.default_rng(args.seed), recipe=args.corpus_recipe)
     base, tokenizer, base_sha = load_base(args.threads)
     data = examples(rows, encoder(tokenizer))
     trained = train_lora(base, tokenizer, data, batch_loss, args)
@@ -153,6 +153,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         started=started,
         data={
             "corpus_sha256": corpus_hash(rows),
+            "corpus_recipe": args.corpus_recipe,
             "corpus_rows": len(rows),
             "examples": len(data),
             "checks": sum(len(ex.marks) for ex in data),
@@ -186,7 +187,8 @@ def dev_score(model: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, Any]:
     """Score the adapter in `out` on `n` rows of the held-out dev concepts (never trained on)
-    and record it in its manifest."""
+    and record it in its manifest. The dev rows are always recipe 1's, whatever the adapter was
+    trained on: one yardstick for every adapter."""
     from dialogue.model.torch_backend import load_model
 
     check_adapter_prompts(out)
@@ -198,6 +200,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
         "rows": n,
         "seed": seed + 1000,
         "concepts": "held out (corpus.is_dev_concept)",
+        "recipe": 1,
         "sha256": corpus_hash(rows),
         "reader": f"ModelParser lm-only, {resolve_dtype('auto')}",
     }
@@ -208,6 +211,13 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
 def build_arg_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="clarify train-adapter", description=__doc__)
     ap.add_argument("--rows", type=int, default=4800, help="corpus answers to draw")
+    ap.add_argument(
+        "--corpus-recipe",
+        type=int,
+        default=1,
+        choices=sorted(RECIPES),
+        help="how the corpus answers are written (corpus.RECIPES)",
+    )
     add_training_arguments(
         ap,
         steps=300,

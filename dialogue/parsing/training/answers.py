@@ -4,11 +4,12 @@ its label and the style it was written in. The phrasings are in `phrases.py`."""
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from dialogue.parsing.training.domains import Concept, SynthDomain, pick
+from dialogue.parsing.training.domains import Concept, SynthDomain, ValueWords, pick, value_words
 from dialogue.parsing.training.phrases import (
     ASK_NO,
     ASK_NONE_TAIL,
@@ -47,42 +48,103 @@ from dialogue.parsing.training.phrases import (
 )
 
 
-def _value_phrase(rng: np.random.Generator, concept: Concept, value: str) -> str:
+@dataclass(frozen=True, slots=True)
+class Recipe:
+    """How a corpus recipe writes feature mentions (`RECIPES`)."""
+
+    description: str
+    # A mention names the feature below 0.3 of a uniform draw, paraphrases it below this, and
+    # says a value above it.
+    paraphrase_until: float = 0.72
+    # The share of value mentions said in other words than the value's (`value_words.txt`)...
+    other_words: float = 0.0
+    # ... which may be clauses that describe the value ("it pours like water"), not only words.
+    clauses: bool = False
+    # A value after an article ("a glass one").
+    articles: bool = False
+
+
+# Numbered, and recorded in an adapter's manifest, so its corpus is drawn again the same way.
+# Recipe 1 is the draw of the adapters up to v6, kept to reproduce them.
+RECIPES = {
+    1: Recipe("answers in many styles over made-up domains"),
+    2: Recipe(
+        "recipe 1, with 45% of value mentions in other words (value_words.txt, words and "
+        "clauses), values after an article, and value words in 38% of feature mentions",
+        paraphrase_until=0.62,
+        other_words=0.45,
+        clauses=True,
+        articles=True,
+    ),
+    3: Recipe(
+        "recipe 1, with 30% of value mentions in other words (value_words.txt, words only) "
+        "and values after an article",
+        other_words=0.3,
+        articles=True,
+    ),
+}
+# Values that no article can go before ("a mine one").
+POSSESSIVES = frozenset({"mine", "yours", "ours", "theirs", "his", "hers"})
+
+
+def _value_phrase(
+    rng: np.random.Generator, concept: Concept, value: str, recipe: Recipe = RECIPES[1]
+) -> str:
+    """The object's value as evidence for its feature ("because it's red"). From recipe 2, also
+    in other words than the domain's ("it's runny" for liquid) and after an article ("a glass
+    one"), which recipe 1 never wrote."""
+    if recipe.other_words:
+        said = value_words().get((concept.name, value))
+        if said is not None and rng.random() < recipe.other_words:
+            return _described(rng, said, recipe)
     v = value.replace("-", " ") if rng.random() < 0.3 else value
-    return str(
-        pick(
-            rng,
-            (
-                f"it's {v}",
-                f"because it's {v}",
-                f"the {v} kind",
-                f"being {v}",
-                f"{v} ones",
-                f"that it's {v}",
-                f"it being {v}",
-            ),
-        )
+    frames = (
+        f"it's {v}",
+        f"because it's {v}",
+        f"the {v} kind",
+        f"being {v}",
+        f"{v} ones",
+        f"that it's {v}",
+        f"it being {v}",
     )
+    if recipe.articles and v.isalpha() and v not in POSSESSIVES:
+        a = "an" if v[:1] in "aeiou" else "a"
+        frames += (f"it's {a} {v} one", f"{a} {v} one", f"{a} {v} thing", v)
+    return str(pick(rng, frames))
+
+
+def _described(rng: np.random.Generator, said: ValueWords, recipe: Recipe) -> str:
+    if recipe.clauses and said.clauses and rng.random() < 0.35:
+        c = str(pick(rng, said.clauses))
+        return str(pick(rng, (c, f"because {c}", f"that {c}", f"the fact that {c}")))
+    w = str(pick(rng, said.words))
+    return str(pick(rng, (f"it's {w}", f"because it's {w}", w, f"that it's {w}", f"it being {w}")))
 
 
 def mention(
-    rng: np.random.Generator, concept: Concept, value: str, *, negated_value: bool = False
+    rng: np.random.Generator,
+    concept: Concept,
+    value: str,
+    *,
+    negated_value: bool = False,
+    recipe: Recipe = RECIPES[1],
 ) -> str:
-    """A way to name a feature: its name, a paraphrase, or a value word. With `negated_value`,
-    also a value the object does not have, denied ("it isn't waterproof"): saying what the
-    object is not names the feature as surely as saying what it is."""
+    """A way to name a feature: its name, a paraphrase, or a value word (from recipe 2, also in
+    other words than the value's). With `negated_value`, also a value
+    the object does not have, denied ("it isn't waterproof"): saying what the object is not
+    names the feature as surely as saying what it is."""
     r = rng.random()
     if r < 0.3:
         name = concept.name.replace("_", " ")
         return str(pick(rng, (name, f"the {name}", f"its {name}")))
-    if r < 0.72:
+    if r < recipe.paraphrase_until:
         return str(pick(rng, concept.paraphrases))
     others = [v for v in concept.values if v != value]
     if negated_value and others and rng.random() < 0.3:
         v = str(pick(rng, others)).replace("-", " ")
         return str(pick(rng, (f"it's not {v}", f"it isn't {v}", f"not being {v}", f"no {v}")))
     use = value if rng.random() < 0.7 or not others else str(pick(rng, others))
-    return _value_phrase(rng, concept, use)
+    return _value_phrase(rng, concept, use, recipe)
 
 
 def _join(rng: np.random.Generator, parts: Sequence[str]) -> str:
@@ -95,7 +157,11 @@ def _join(rng: np.random.Generator, parts: Sequence[str]) -> str:
 
 
 def feature_answer(
-    rng: np.random.Generator, dom: SynthDomain, obj: dict[str, str], offered: Sequence[int]
+    rng: np.random.Generator,
+    dom: SynthDomain,
+    obj: dict[str, str],
+    offered: Sequence[int],
+    recipe: Recipe = RECIPES[1],
 ) -> tuple[str, dict[str, Any], str]:
     """(answer, expected, style) for a 'which of these mattered' question."""
     feats = [dom.features[i] for i in offered]
@@ -103,7 +169,7 @@ def feature_answer(
 
     def m(i: int) -> str:
         c, _ = feats[i]
-        return mention(rng, c, obj[c.name])
+        return mention(rng, c, obj[c.name], recipe=recipe)
 
     n = len(feats)
     r = rng.random()
@@ -118,7 +184,7 @@ def feature_answer(
     if r < 0.39 and n >= 2:
         return _self_correction(rng, names, m)
     if r < 0.48 and n >= 2:
-        return _dismissal(rng, feats, obj, m)
+        return _dismissal(rng, feats, obj, m, recipe)
     if r < 0.54:
         a = int(rng.integers(n))
         text = str(pick(rng, FEATURE_DOUBLE)).format(a=m(a))
@@ -133,7 +199,11 @@ def feature_answer(
     k = 1 if rng.random() < 0.55 or n == 1 else 2 if n == 2 or rng.random() < 0.8 else 3
     idx = sorted(int(i) for i in rng.choice(n, size=k, replace=False))
     body = _join(
-        rng, [mention(rng, feats[i][0], obj[feats[i][0].name], negated_value=True) for i in idx]
+        rng,
+        [
+            mention(rng, feats[i][0], obj[feats[i][0].name], negated_value=True, recipe=recipe)
+            for i in idx
+        ],
     )
     style = "two-part" if k > 1 else "plain"
     s = rng.random()
@@ -204,6 +274,7 @@ def _dismissal(
     feats: Sequence[tuple[Concept, tuple[str, ...]]],
     obj: dict[str, str],
     m: Mention,
+    recipe: Recipe,
 ) -> tuple[str, dict[str, Any], str]:
     """A feature named, often by the object's own value ("it's red, sure"), only to be rejected;
     the reason follows: one feature, or two."""
@@ -214,7 +285,7 @@ def _dismissal(
     if n >= 3 and rng.random() < 0.25:
         kept = sorted(order[1:3])
     c, _ = feats[a]
-    dismissed = _value_phrase(rng, c, obj[c.name]) if rng.random() < 0.4 else m(a)
+    dismissed = _value_phrase(rng, c, obj[c.name], recipe) if rng.random() < 0.4 else m(a)
     text = str(pick(rng, DISMISS)).format(a=dismissed, b=_join(rng, [m(i) for i in kept]))
     return text, {"features": sorted(names[i] for i in kept)}, "dismissed"
 

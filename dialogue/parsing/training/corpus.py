@@ -8,7 +8,8 @@ and double negation, complements ("all of it except X", "the remaining two"), no
 self-corrections (once or twice over), features dismissed before the real reason, each feature
 asked and answered in turn, another object's reason set against this one's, value words (some
 not in the domain's value list), two-part answers, rambling, a little non-English and unclear or
-hostile ones (always labelled unclear).
+hostile ones (always labelled unclear). From recipe 2 (`answers.RECIPES`), values are also said in
+other words (`value_words.txt`: "it's runny" for liquid) and after an article ("a glass one").
 
 Held out, three ways:
 - a share of the concepts (`is_dev_concept`) never appears in training rows; dev rows use only
@@ -36,7 +37,12 @@ from typing import Any
 
 import numpy as np
 
-from dialogue.parsing.training.answers import confirm_answer, feature_answer, location_answer
+from dialogue.parsing.training.answers import (
+    RECIPES,
+    confirm_answer,
+    feature_answer,
+    location_answer,
+)
 from dialogue.parsing.training.domains import (
     Concept,
     SynthDomain,
@@ -59,6 +65,7 @@ from dialogue.parsing.training.synth import (
 HOUSEHOLD_SHARE = 0.2
 
 __all__ = [
+    "RECIPES",
     "Concept",
     "SynthDomain",
     "concepts",
@@ -129,7 +136,7 @@ def surface(rng: np.random.Generator, text: str) -> str:
     return text
 
 
-def _row(rng: np.random.Generator, dom: SynthDomain) -> dict[str, Any]:
+def _row(rng: np.random.Generator, dom: SynthDomain, recipe: int) -> dict[str, Any]:
     obj = {c.name: str(pick(rng, values)) for c, values in dom.features}
     first = next(iter(obj.values()))
     noun = str(pick(rng, NOUNS))
@@ -145,7 +152,7 @@ def _row(rng: np.random.Generator, dom: SynthDomain) -> dict[str, Any]:
         offered = list(range(n))
         if n > 2 and rng.random() < 0.2:
             offered = sorted(int(i) for i in rng.choice(n, size=2, replace=False))
-        text, expected, style = feature_answer(rng, dom, obj, offered)
+        text, expected, style = feature_answer(rng, dom, obj, offered, RECIPES[recipe])
         question: dict[str, Any] = {
             "kind": "features",
             "features": [dom.features[i][0].name for i in offered],
@@ -167,9 +174,17 @@ def _row(rng: np.random.Generator, dom: SynthDomain) -> dict[str, Any]:
 
 
 def generate_corpus(
-    n: int, rng: np.random.Generator, *, dev: bool = False, held_out: frozenset[str] | None = None
+    n: int,
+    rng: np.random.Generator,
+    *,
+    dev: bool = False,
+    held_out: frozenset[str] | None = None,
+    recipe: int = 1,
 ) -> list[dict[str, Any]]:
-    """`n` labelled answers; `dev` draws only held-out concepts, else only training ones."""
+    """`n` labelled answers written by `recipe` (`RECIPES`); `dev` draws only held-out
+    concepts, else only training ones."""
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown corpus recipe {recipe!r}; the recipes are {sorted(RECIPES)}")
     pool = [c for c in concepts() if is_dev_concept(c.name) == dev]
     skip = held_out_answers() if held_out is None else held_out
     banned = held_out_concept_pattern()
@@ -182,7 +197,7 @@ def generate_corpus(
         dom = make_domain(rng, pool)
         if rng.random() < HOUSEHOLD_SHARE:
             dom = replace(dom, locations=household_places(rng))
-        row = _row(rng, dom)
+        row = _row(rng, dom, recipe)
         if normalise_answer(row["answer"]) in skip:
             continue
         if banned is not None and banned.search(json.dumps(row)):
@@ -201,9 +216,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=4000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dev", action="store_true", help="draw the held-out (dev) concepts")
+    ap.add_argument("--recipe", type=int, default=1, choices=sorted(RECIPES))
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
-    rows = generate_corpus(args.n, np.random.default_rng(args.seed), dev=args.dev)
+    rows = generate_corpus(
+        args.n, np.random.default_rng(args.seed), dev=args.dev, recipe=args.recipe
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
     print(f"{len(rows)} rows written to {args.out} (sha256 {corpus_hash(rows)[:12]})")

@@ -1,6 +1,7 @@
 """The made-up domains of the fine-tuning corpus: attribute concepts (`concepts.txt`, name |
-paraphrases | values) and location layouts (racks, shelves, drawers, bins... with top/bottom,
-left/right, ordinal and colour words, and household places known by what is kept there).
+paraphrases | values), the other ways people say a value (`value_words.txt`), and location
+layouts (racks, shelves, drawers, bins... with top/bottom, left/right, ordinal and colour words,
+and household places known by what is kept there).
 
 A share of the concepts (`is_dev_concept`) is held out of training for the dev score.
 """
@@ -8,6 +9,7 @@ A share of the concepts (`is_dev_concept`) is held out of training for the dev s
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -17,6 +19,7 @@ from typing import Any
 import numpy as np
 
 CONCEPTS_FILE = Path(__file__).with_name("concepts.txt")
+VALUE_WORDS_FILE = Path(__file__).with_name("value_words.txt")
 DEV_SHARE = 7  # one concept in 7 is held out for the dev score
 
 
@@ -42,6 +45,66 @@ def concepts() -> tuple[Concept, ...]:
             )
         )
     return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class ValueWords:
+    """How people say that an object has a value without the value's own word: words that
+    follow "it's" ("runny" for liquid, "a powder") and clauses that describe it ("it pours like
+    water"). Reading those takes knowing what the value means, not matching the domain's list."""
+
+    words: tuple[str, ...]
+    clauses: tuple[str, ...]
+
+
+def parse_value_words(
+    text: str, known: Sequence[Concept], source: str = "value words"
+) -> dict[tuple[str, str], ValueWords]:
+    """`concept | value | word; word | clause; clause` lines, checked against the concepts:
+    a line naming a concept or value that does not exist, or an item that says the value's own
+    word, is refused with its line number, so a typo cannot silently drop a value's words."""
+    values = {c.name: set(c.values) for c in known}
+    out: dict[tuple[str, str], ValueWords] = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        where = f"{source}, line {number}"
+        parts = [part.strip() for part in line.split("|")]
+        if len(parts) != 4:
+            raise ValueError(f"{where}: expected 'concept | value | words | clauses', got {line!r}")
+        name, value, words, clauses = parts
+        if name not in values:
+            raise ValueError(f"{where}: unknown concept {name!r}")
+        if value not in values[name]:
+            raise ValueError(f"{where}: {value!r} is not a value of {name!r}")
+        if (name, value) in out:
+            raise ValueError(f"{where}: {name!r} = {value!r} is given twice")
+        said = ValueWords(
+            tuple(w.strip() for w in words.split(";") if w.strip()),
+            tuple(c.strip() for c in clauses.split(";") if c.strip()),
+        )
+        if not said.words:
+            raise ValueError(f"{where}: no words for {name!r} = {value!r}")
+        for item in said.words + said.clauses:
+            for other in sorted(values[name]):
+                if _says(item, other):
+                    whose = "the value" if other == value else f"another value of {name!r},"
+                    raise ValueError(f"{where}: {item!r} says {whose} {other!r} itself")
+        out[(name, value)] = said
+    return out
+
+
+def _says(text: str, value: str) -> bool:
+    """Whether `text` has `value` as whole words, hyphens read as spaces."""
+    words = re.escape(value.replace("-", " ").casefold())
+    return re.search(rf"(?<![a-z]){words}(?![a-z])", text.replace("-", " ").casefold()) is not None
+
+
+@cache
+def value_words() -> dict[tuple[str, str], ValueWords]:
+    return parse_value_words(
+        VALUE_WORDS_FILE.read_text(encoding="utf-8"), concepts(), VALUE_WORDS_FILE.name
+    )
 
 
 def is_dev_concept(name: str) -> bool:

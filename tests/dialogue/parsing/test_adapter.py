@@ -42,7 +42,11 @@ def test_the_committed_adapter_was_trained_on_the_prompts_the_checks_render() ->
 
 def test_the_manifest_corpus_hash_is_reproduced_by_the_generator() -> None:
     manifest = _manifest(SHIPPED)
-    rows = generate_corpus(int(manifest["corpus_rows"]), np.random.default_rng(manifest["seed"]))
+    rows = generate_corpus(
+        int(manifest["corpus_rows"]),
+        np.random.default_rng(manifest["seed"]),
+        recipe=int(manifest.get("corpus_recipe", 1)),  # adapters before recipes were recipe 1
+    )
     assert corpus_hash(rows) == manifest["corpus_sha256"]
 
 
