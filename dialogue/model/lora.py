@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import json
 import math
 import sys
@@ -252,6 +253,19 @@ def train_lora(
         torch.set_flush_denormal(False)
 
 
+def run_key(data: Sequence[Any], args: argparse.Namespace) -> str:
+    """What a checkpoint must share with the run that resumes it: the examples and every
+    setting that shapes the updates (a checkpoint from before this key is resumed unchecked)."""
+    settings = {
+        k: getattr(args, k)
+        for k in ("steps", "batch", "rank", "alpha", "lr", "seed", "group_by_length")
+    }
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode())
+    for example in data:
+        digest.update(repr(example).encode())
+    return digest.hexdigest()
+
+
 def _train(
     base: Any,
     tokenizer: Any,
@@ -294,8 +308,14 @@ def _train(
     work.mkdir(parents=True, exist_ok=True)
     ckpt = work / "checkpoint.pt"
     step, curve = 0, []
+    run = run_key(data, args)
     if ckpt.is_file():
         state = torch.load(ckpt, weights_only=False)
+        if state.get("run", run) != run:
+            raise ValueError(
+                f"{ckpt} holds a checkpoint of another run (another corpus or other settings), "
+                "so resuming from it would mix two runs: remove it or name another --work-dir"
+            )
         set_peft_model_state_dict(model, state["lora"])
         optimiser.load_state_dict(state["optimiser"])
         scheduler.load_state_dict(state["scheduler"])
@@ -331,6 +351,7 @@ def _train(
                     "scheduler": scheduler.state_dict(),
                     "step": step,
                     "curve": curve,
+                    "run": run,
                 },
                 ckpt,
             )

@@ -58,13 +58,13 @@ def _file_of_each_held_out_answer() -> dict[str, str]:
 
 
 def test_no_eval_answer_is_in_the_fine_tuning_corpus():
-    from dialogue.parsing.training.corpus import generate_corpus
+    from dialogue.parsing.training.corpus import RECIPES, generate_corpus
 
     held_out = _file_of_each_held_out_answer()
     # The shipped adapter's draw (its manifest's rows and seed), another seed, and dev.
     rows = generate_corpus(*_shipped_draw("parser-lora"), recipe=_shipped_recipe())
-    rows += generate_corpus(1500, np.random.default_rng(1))
-    rows += generate_corpus(1500, np.random.default_rng(1), recipe=2)
+    for recipe in sorted(RECIPES):  # another seed, by every recipe
+        rows += generate_corpus(1500, np.random.default_rng(1), recipe=recipe)
     rows += generate_corpus(500, np.random.default_rng(0), dev=True)
     for row in rows:
         answer = norm(row["answer"])
@@ -119,8 +119,10 @@ def _shipped_draw(adapter: str) -> tuple[int, np.random.Generator]:
 
 
 def _shipped_recipe() -> int:
-    """The corpus recipe of the shipped parser adapter (those from before recipes: 1)."""
-    return int(_manifest("parser-lora").get("corpus_recipe", 1))
+    """The corpus recipe of the shipped parser adapter."""
+    from dialogue.parsing.training.corpus import manifest_recipe
+
+    return manifest_recipe(_manifest("parser-lora"))
 
 
 def _held_out_patterns() -> list[tuple[str, re.Pattern[str]]]:
@@ -148,11 +150,12 @@ def _held_out_patterns() -> list[tuple[str, re.Pattern[str]]]:
 
 
 def test_no_held_out_concept_word_is_in_the_fine_tuning_corpus():
-    from dialogue.parsing.training.corpus import generate_corpus
+    from dialogue.parsing.training.corpus import RECIPES, generate_corpus
 
     patterns = _held_out_patterns()
     rows = generate_corpus(*_shipped_draw("parser-lora"), recipe=_shipped_recipe())
-    rows += generate_corpus(1500, np.random.default_rng(1), recipe=2)
+    for recipe in sorted(set(RECIPES) - {_shipped_recipe()}):  # another seed, the other recipes
+        rows += generate_corpus(1500, np.random.default_rng(1), recipe=recipe)
     rows += generate_corpus(300, np.random.default_rng(0), dev=True)
     for row in rows:
         text = json.dumps(row)

@@ -216,7 +216,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         choices=sorted(RECIPES),
-        help="how the corpus answers are written (corpus.RECIPES)",
+        help="how the corpus answers are written: "
+        + "; ".join(f"{n}, {r.description}" for n, r in sorted(RECIPES.items())).replace("%", "%%"),
     )
     add_training_arguments(
         ap,

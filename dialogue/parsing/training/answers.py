@@ -57,48 +57,48 @@ class Recipe:
     # says a value above it.
     paraphrase_until: float = 0.72
     # The share of value mentions said in other words than the value's (`value_words.txt`)...
-    other_words: float = 0.0
-    # ... which may be clauses that describe the value ("it pours like water"), not only words.
+    other_words_share: float = 0.0
+    # ... which may be clauses that describe the value ("you can pour it"), not only words.
     clauses: bool = False
     # A value after an article ("a glass one").
     articles: bool = False
 
 
 # Numbered, and recorded in an adapter's manifest, so its corpus is drawn again the same way.
-# Recipe 1 is the draw of the adapters up to v6, kept to reproduce them.
+# Recipe 1 is the draw from before recipes (v6's corpus), kept to reproduce it.
 RECIPES = {
     1: Recipe("answers in many styles over made-up domains"),
     2: Recipe(
         "recipe 1, with 45% of value mentions in other words (value_words.txt, words and "
         "clauses), values after an article, and value words in 38% of feature mentions",
         paraphrase_until=0.62,
-        other_words=0.45,
+        other_words_share=0.45,
         clauses=True,
         articles=True,
     ),
     3: Recipe(
         "recipe 1, with 30% of value mentions in other words (value_words.txt, words only) "
         "and values after an article",
-        other_words=0.3,
+        other_words_share=0.3,
         articles=True,
     ),
 }
-# Values that no article can go before ("a mine one").
-POSSESSIVES = frozenset({"mine", "yours", "ours", "theirs", "his", "hers"})
+# Pronouns, which no article can go before ("a mine one").
+PRONOUNS = frozenset({"me", "mine", "you", "yours", "us", "ours", "them", "theirs", "his", "hers"})
 
 
 def _value_phrase(
     rng: np.random.Generator, concept: Concept, value: str, recipe: Recipe = RECIPES[1]
 ) -> str:
     """The object's value as evidence for its feature ("because it's red"). From recipe 2, also
-    in other words than the domain's ("it's runny" for liquid) and after an article ("a glass
-    one"), which recipe 1 never wrote."""
-    if recipe.other_words:
+    in other words than the domain's ("it's runny" for liquid), after an article ("a glass
+    one") and alone ("glass"), which recipe 1 never wrote."""
+    if recipe.other_words_share:
         said = value_words().get((concept.name, value))
-        if said is not None and rng.random() < recipe.other_words:
+        if said is not None and rng.random() < recipe.other_words_share:
             return _described(rng, said, recipe)
     v = value.replace("-", " ") if rng.random() < 0.3 else value
-    frames = (
+    frames: tuple[str, ...] = (
         f"it's {v}",
         f"because it's {v}",
         f"the {v} kind",
@@ -107,10 +107,16 @@ def _value_phrase(
         f"that it's {v}",
         f"it being {v}",
     )
-    if recipe.articles and v.isalpha() and v not in POSSESSIVES:
-        a = "an" if v[:1] in "aeiou" else "a"
+    if recipe.articles and _takes_article(v):
+        a = "an" if v[:1] in "aeio" or (v.startswith("un") and not v.startswith("uni")) else "a"
         frames += (f"it's {a} {v} one", f"{a} {v} one", f"{a} {v} thing", v)
     return str(pick(rng, frames))
+
+
+def _takes_article(value: str) -> bool:
+    """One word that can go after "a": not a pronoun, nor a plural ("a beans one")."""
+    plural = value.endswith("s") and not value.endswith(("ss", "us", "is"))
+    return value.isalpha() and value not in PRONOUNS and not plural
 
 
 def _described(rng: np.random.Generator, said: ValueWords, recipe: Recipe) -> str:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import replace
 from functools import cache
 from pathlib import Path
@@ -74,6 +75,7 @@ __all__ = [
     "held_out_concept_pattern",
     "is_dev_concept",
     "make_domain",
+    "manifest_recipe",
     "pick",
 ]
 
@@ -206,6 +208,12 @@ def generate_corpus(
     return rows
 
 
+def manifest_recipe(manifest: Mapping[str, Any]) -> int:
+    """The corpus recipe an adapter was trained on, by its manifest: those from before recipes
+    record none, and were recipe 1."""
+    return int(manifest.get("corpus_recipe", 1))
+
+
 # The corpus's rows are hashed as the calibration's templated rows are: one function, so a
 # manifest's corpus_sha256 and a calibration's synth_sha256 mean the same thing.
 corpus_hash = rows_hash
@@ -216,11 +224,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=4000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dev", action="store_true", help="draw the held-out (dev) concepts")
-    ap.add_argument("--recipe", type=int, default=1, choices=sorted(RECIPES))
+    ap.add_argument("--corpus-recipe", type=int, default=1, choices=sorted(RECIPES))
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     rows = generate_corpus(
-        args.n, np.random.default_rng(args.seed), dev=args.dev, recipe=args.recipe
+        args.n, np.random.default_rng(args.seed), dev=args.dev, recipe=args.corpus_recipe
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")

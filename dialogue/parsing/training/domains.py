@@ -50,8 +50,8 @@ def concepts() -> tuple[Concept, ...]:
 @dataclass(frozen=True, slots=True)
 class ValueWords:
     """How people say that an object has a value without the value's own word: words that
-    follow "it's" ("runny" for liquid, "a powder") and clauses that describe it ("it pours like
-    water"). Reading those takes knowing what the value means, not matching the domain's list."""
+    follow "it's" ("runny" for liquid, "a powder") and clauses that describe it ("you can pour
+    it"). Reading those takes knowing what the value means, not matching the domain's list."""
 
     words: tuple[str, ...]
     clauses: tuple[str, ...]
@@ -60,13 +60,15 @@ class ValueWords:
 def parse_value_words(
     text: str, known: Sequence[Concept], source: str = "value words"
 ) -> dict[tuple[str, str], ValueWords]:
-    """`concept | value | word; word | clause; clause` lines, checked against the concepts:
-    a line naming a concept or value that does not exist, or an item that says the value's own
-    word, is refused with its line number, so a typo cannot silently drop a value's words."""
+    """`concept | value | word; word | clause; clause` lines, checked against the concepts and
+    refused with their line number: a concept or value that does not exist, a dev concept (held
+    out of training), or an item that `value_word_fault` finds at fault. So a typo cannot
+    silently drop a value's words, nor an item teach a label the row does not have."""
     values = {c.name: set(c.values) for c in known}
+    terms = _value_word_terms(known)
     out: dict[tuple[str, str], ValueWords] = {}
     for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip() or line.startswith("#"):
+        if not line.strip() or line.lstrip().startswith("#"):
             continue
         where = f"{source}, line {number}"
         parts = [part.strip() for part in line.split("|")]
@@ -75,6 +77,8 @@ def parse_value_words(
         name, value, words, clauses = parts
         if name not in values:
             raise ValueError(f"{where}: unknown concept {name!r}")
+        if is_dev_concept(name):
+            raise ValueError(f"{where}: {name!r} is a dev concept, held out of training")
         if value not in values[name]:
             raise ValueError(f"{where}: {value!r} is not a value of {name!r}")
         if (name, value) in out:
@@ -86,18 +90,52 @@ def parse_value_words(
         if not said.words:
             raise ValueError(f"{where}: no words for {name!r} = {value!r}")
         for item in said.words + said.clauses:
-            for other in sorted(values[name]):
-                if _says(item, other):
-                    whose = "the value" if other == value else f"another value of {name!r},"
-                    raise ValueError(f"{where}: {item!r} says {whose} {other!r} itself")
+            fault = value_word_fault(item, name, value, terms)
+            if fault:
+                raise ValueError(f"{where}: {item!r} says {fault}")
         out[(name, value)] = said
     return out
 
 
-def _says(text: str, value: str) -> bool:
-    """Whether `text` has `value` as whole words, hyphens read as spaces."""
-    words = re.escape(value.replace("-", " ").casefold())
-    return re.search(rf"(?<![a-z]){words}(?![a-z])", text.replace("-", " ").casefold()) is not None
+ValueWordTerms = tuple[tuple[str, str, bool, re.Pattern[str]], ...]
+
+
+def _value_word_terms(known: Sequence[Concept]) -> ValueWordTerms:
+    """(concept, term, is a value, pattern) for every value of every concept, and the name and
+    paraphrases of every dev concept."""
+    out = []
+    for c in known:
+        out += [(c.name, v, True, _whole_words(v)) for v in c.values]
+        if is_dev_concept(c.name):
+            for term in (c.name.replace("_", " "), *c.paraphrases):
+                out.append((c.name, term, False, _whole_words(term)))
+    return tuple(out)
+
+
+def _whole_words(term: str) -> re.Pattern[str]:
+    """`term` as whole words, hyphens and spaces alike, with an optional plural ending."""
+    words = [re.escape(w) for w in re.split(r"[\s-]+", term.casefold()) if w]
+    return re.compile(r"(?<![a-z])" + r"[\s-]+".join(words) + r"(?:s|es)?(?![a-z])")
+
+
+def value_word_fault(item: str, name: str, value: str, terms: ValueWordTerms) -> str | None:
+    """What is wrong with `item` as another way to say `name` = `value`, or None. An item must
+    not say its own value (it would teach nothing new), another value of its concept (it would
+    contradict the label), a value of another concept (in a domain that holds both, the row's
+    label would name only one), or a word of a dev concept (held out of training)."""
+    text = item.casefold()
+    for concept, term, is_value, pattern in terms:
+        if not pattern.search(text):
+            continue
+        if concept == name and term == value:
+            return f"the value {term!r} itself"
+        if concept == name:
+            return f"{term!r}, another value of {name!r}"
+        if is_dev_concept(concept):
+            return f"{term!r}, a word of the dev concept {concept!r}, held out of training"
+        if is_value:
+            return f"{term!r}, a value of {concept!r} too"
+    return None
 
 
 @cache

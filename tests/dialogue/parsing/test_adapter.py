@@ -12,7 +12,7 @@ import pytest
 from dialogue.model import ADAPTER_FILE, MANIFEST_FILE
 from dialogue.parsing import check_adapter_prompts, prompt_fingerprint
 from dialogue.parsing.training.adapter import main
-from dialogue.parsing.training.corpus import corpus_hash, generate_corpus
+from dialogue.parsing.training.corpus import corpus_hash, generate_corpus, manifest_recipe
 from tests.paths import ROOT
 
 SHIPPED = ROOT / "dialogue" / "adapters" / "parser-lora"
@@ -45,7 +45,7 @@ def test_the_manifest_corpus_hash_is_reproduced_by_the_generator() -> None:
     rows = generate_corpus(
         int(manifest["corpus_rows"]),
         np.random.default_rng(manifest["seed"]),
-        recipe=int(manifest.get("corpus_recipe", 1)),  # adapters before recipes were recipe 1
+        recipe=manifest_recipe(manifest),
     )
     assert corpus_hash(rows) == manifest["corpus_sha256"]
 
@@ -85,6 +85,25 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     assert model.name.endswith("+ lora")
     (row,) = model.classify("Check:", [" is it?"], [(" yes", " no")])
     assert np.isclose(sum(np.exp(row)), 1.0)
+
+
+@pytest.mark.model
+def test_a_checkpoint_resumes_only_the_run_that_wrote_it(tmp_path: Path, capsys) -> None:
+    """A run killed midway resumes from its checkpoint; another run in the same work dir (here
+    another learning rate, or another corpus recipe) is refused rather than mixed into it."""
+    work, out = tmp_path / "work", tmp_path / "lora"
+    args = ["--rows", "6", "--steps", "2", "--batch", "4", "--rank", "4", "--alpha", "8"]
+    args += ["--threads", "1", "--checkpoint-every", "1", "--keep-checkpoint", "--no-dev"]
+    args += ["--work-dir", str(work), "--out", str(out)]
+    assert main([*args, "--stop-after", "1"]) == 0
+    assert (work / "checkpoint.pt").is_file()
+    for other in (["--lr", "1e-3"], ["--corpus-recipe", "3"]):
+        with pytest.raises(ValueError, match="holds a checkpoint of another run"):
+            main([*args, *other])
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "resumed at step 1" in capsys.readouterr().out
+    assert _manifest(out)["steps"] == 2
 
 
 def test_training_marks_sit_on_each_check_lines_last_token() -> None:
