@@ -81,7 +81,7 @@ def test_no_recorded_draw_held_a_dev_answer(tmp_path):
 
     evals_only = held_out_answers(dev_folder=tmp_path)
     adapters = ROOT / "dialogue" / "adapters"
-    manifest = json.loads((adapters / "parser-lora" / "manifest.json").read_text())
+    manifest = _manifest("parser-lora")
     calibration = json.loads((adapters / "parse_calibration_items.json").read_text())["provenance"]
     rows, rng = _shipped_draw("parser-lora")
     trained = generate_corpus(rows, rng, held_out=evals_only, recipe=_shipped_recipe())

@@ -50,6 +50,10 @@ from dialogue.parsing._items import (
 )
 from dialogue.parsing.training.corpus import RECIPES, corpus_hash, generate_corpus
 
+# The recipe of the generator dev answers, whatever recipe an adapter was trained on: one
+# yardstick for every adapter.
+DEV_RECIPE = 1
+
 
 def row_inputs(row: dict[str, Any]) -> tuple[Asked, ParseContext]:
     """A corpus row as the parser sees it."""
@@ -187,20 +191,19 @@ def dev_score(model: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, Any]:
     """Score the adapter in `out` on `n` rows of the held-out dev concepts (never trained on)
-    and record it in its manifest. The dev rows are always recipe 1's, whatever the adapter was
-    trained on: one yardstick for every adapter."""
+    and record it in its manifest; the rows are `DEV_RECIPE`'s."""
     from dialogue.model.torch_backend import load_model
 
     check_adapter_prompts(out)
     model = load_model(threads=threads, adapter=out)
-    rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True)
+    rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True, recipe=DEV_RECIPE)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
     manifest["dev_score"] = dev_score(model, rows)
     manifest["dev_corpus"] = {
         "rows": n,
         "seed": seed + 1000,
         "concepts": "held out (corpus.is_dev_concept)",
-        "recipe": 1,
+        "recipe": DEV_RECIPE,
         "sha256": corpus_hash(rows),
         "reader": f"ModelParser lm-only, {resolve_dtype('auto')}",
     }

@@ -90,8 +90,8 @@ PRONOUNS = frozenset({"me", "mine", "you", "yours", "us", "ours", "them", "their
 def _value_phrase(
     rng: np.random.Generator, concept: Concept, value: str, recipe: Recipe = RECIPES[1]
 ) -> str:
-    """The object's value as evidence for its feature ("because it's red"). From recipe 2, also
-    in other words than the domain's ("it's runny" for liquid), after an article ("a glass
+    """The object's value as evidence for its feature ("because it's red"). In recipes 2 and 3,
+    also in other words than the domain's ("it's runny" for liquid), after an article ("a glass
     one") and alone ("glass"), which recipe 1 never wrote."""
     if recipe.other_words_share:
         said = value_words().get((concept.name, value))
@@ -135,10 +135,10 @@ def mention(
     negated_value: bool = False,
     recipe: Recipe = RECIPES[1],
 ) -> str:
-    """A way to name a feature: its name, a paraphrase, or a value word (from recipe 2, also in
-    other words than the value's). With `negated_value`, also a value
-    the object does not have, denied ("it isn't waterproof"): saying what the object is not
-    names the feature as surely as saying what it is."""
+    """A way to name a feature: its name, a paraphrase, or a value word (in recipes 2 and 3,
+    also in other words than the value's). With `negated_value`, also a value the object does
+    not have, denied ("it isn't waterproof"): saying what the object is not names the feature as
+    surely as saying what it is."""
     r = rng.random()
     if r < 0.3:
         name = concept.name.replace("_", " ")

@@ -101,14 +101,13 @@ ValueWordTerms = tuple[tuple[str, str, bool, re.Pattern[str]], ...]
 
 
 def _value_word_terms(known: Sequence[Concept]) -> ValueWordTerms:
-    """(concept, term, is a value, pattern) for every value of every concept, and the name and
-    paraphrases of every dev concept."""
+    """(concept, term, whether the concept is a dev one, pattern) for every value of every
+    concept, and the name and paraphrases of every dev concept."""
     out = []
     for c in known:
-        out += [(c.name, v, True, _whole_words(v)) for v in c.values]
-        if is_dev_concept(c.name):
-            for term in (c.name.replace("_", " "), *c.paraphrases):
-                out.append((c.name, term, False, _whole_words(term)))
+        dev = is_dev_concept(c.name)
+        extra = (c.name.replace("_", " "), *c.paraphrases) if dev else ()
+        out += [(c.name, term, dev, _whole_words(term)) for term in (*c.values, *extra)]
     return tuple(out)
 
 
@@ -124,17 +123,16 @@ def value_word_fault(item: str, name: str, value: str, terms: ValueWordTerms) ->
     contradict the label), a value of another concept (in a domain that holds both, the row's
     label would name only one), or a word of a dev concept (held out of training)."""
     text = item.casefold()
-    for concept, term, is_value, pattern in terms:
+    for concept, term, dev, pattern in terms:
         if not pattern.search(text):
             continue
         if concept == name and term == value:
             return f"the value {term!r} itself"
         if concept == name:
             return f"{term!r}, another value of {name!r}"
-        if is_dev_concept(concept):
+        if dev:
             return f"{term!r}, a word of the dev concept {concept!r}, held out of training"
-        if is_value:
-            return f"{term!r}, a value of {concept!r} too"
+        return f"{term!r}, a value of {concept!r} too"  # a training concept's terms are values
     return None
 
 

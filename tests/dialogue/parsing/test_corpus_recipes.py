@@ -114,9 +114,8 @@ def test_recipe_two_says_values_in_other_words_with_the_feature_as_label() -> No
     found = _value_word_answers(2)
     assert len(found) >= 20
     # These styles name only the features they count: the one said in other words is one.
-    right = sum(feature in row["expected"]["features"] for row, feature in found)
     wrong = [r["answer"] for r, f in found if f not in r["expected"]["features"]]
-    assert right / len(found) > 0.9, wrong
+    assert len(wrong) < 0.1 * len(found), wrong
 
 
 def test_recipe_two_puts_an_article_before_values_and_recipe_one_never_does() -> None:
