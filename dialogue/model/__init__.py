@@ -15,7 +15,7 @@ importing this package never loads torch:
 runs in: "auto" is bfloat16 only on a CPU whose bfloat16 products are fast.
 """
 
-from dialogue.model._adapters import ADAPTER_FILE, MANIFEST_FILE
+from dialogue.model._adapters import ADAPTER_FILE, MANIFEST_FILE, parser_adapter_dir
 from dialogue.model._precision import DTYPES, Dtype, fast_bfloat16, resolve_dtype
 from dialogue.model.fake import FakeLanguageModel, GenerateCall, ScoreCall
 from dialogue.model.seam import (
@@ -43,6 +43,7 @@ __all__ = [
     "chatml",
     "cut_at_stop",
     "fast_bfloat16",
+    "parser_adapter_dir",
     "resolve_dtype",
     "validate_generate_args",
 ]

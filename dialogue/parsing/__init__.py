@@ -47,6 +47,9 @@ from dialogue.parsing._calibration import (
 )
 from dialogue.parsing._grounding import Grounding, ground
 from dialogue.parsing._items import (
+    CHECK_FORMS,
+    CheckForm,
+    adapter_check_form,
     check_adapter_prompts,
     check_log_probs,
     checks,
@@ -92,6 +95,9 @@ __all__ = [
     "asked_for",
     "candidate_label",
     "candidates",
+    "CHECK_FORMS",
+    "CheckForm",
+    "adapter_check_form",
     "check_adapter_prompts",
     "check_log_probs",
     "checks",

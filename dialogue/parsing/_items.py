@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import Literal
 
 from dialogue.model import MANIFEST_FILE
 from dialogue.model.prompts import render
@@ -48,6 +49,15 @@ from dialogue.parsing._output import candidates
 
 YES, NO, UNSURE = " yes", " no", " unsure"
 CONFIRM_REPLIES = (YES, NO, UNSURE)
+
+# How a feature's check line names it. "name": "consistency mattered?", the form of the
+# adapters up to v6. "name-value": "consistency (powder) mattered?", the object's value beside
+# the name. An answer that describes the object ("it's a powder") then shares a word with the
+# line it bears on: adapters trained on names alone read the values of features they never saw
+# as "none" (the object line, far from the check, was not enough). An adapter records its form
+# in its manifest (`adapter_check_form`), and is only ever read with it.
+CheckForm = Literal["name", "name-value"]
+CHECK_FORMS: tuple[CheckForm, ...] = ("name", "name-value")
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,17 +120,24 @@ def prepare_checks(model: LanguageModel, asked: Asked, context: ParseContext) ->
 
 
 @cache
-def _check_text(item: str, label: str) -> str:
-    return "\n" + render("parse_item.j2", item=item, label=label).strip()
+def _check_text(item: str, label: str, value: str = "") -> str:
+    return "\n" + render("parse_item.j2", item=item, label=label, value=value).strip()
 
 
-def checks(asked: Asked) -> tuple[Check, ...]:
-    """Every check of a question, the clarity check first."""
+def checks(
+    asked: Asked, context: ParseContext | None = None, form: CheckForm = "name"
+) -> tuple[Check, ...]:
+    """Every check of a question, the clarity check first. In the "name-value" form a feature's
+    line also names the object's value of it (from `context`; none where the object has none)."""
+    if form not in CHECK_FORMS:
+        raise ParseError(f"unknown check form {form!r}; the forms are {CHECK_FORMS}")
     yes_no = (YES, NO)
     out = [Check("clear", "", _check_text("clear", ""), yes_no)]
     if isinstance(asked, AskFeatures):
+        own = dict(context.object_features) if context is not None else {}
         for f in asked.features:
-            out.append(Check("feature", f, _check_text("feature", _display(f)), yes_no))
+            value = _clean(own.get(f, "")) if form == "name-value" else ""
+            out.append(Check("feature", f, _check_text("feature", _display(f), value), yes_no))
     elif isinstance(asked, AskConfirm):
         out.append(Check("confirm", "", _check_text("confirm", ""), CONFIRM_REPLIES))
     else:
@@ -130,10 +147,14 @@ def checks(asked: Asked) -> tuple[Check, ...]:
 
 
 def check_log_probs(
-    model: LanguageModel, answer: str, asked: Asked, context: ParseContext
+    model: LanguageModel,
+    answer: str,
+    asked: Asked,
+    context: ParseContext,
+    form: CheckForm = "name",
 ) -> list[list[float]]:
     """For each check, the normalised log-probabilities of its replies (one `classify` call)."""
-    segments, choices = check_segments(answer, asked, context)
+    segments, choices = check_segments(answer, asked, context, form)
     rows = model.classify(item_prefix(), segments, choices)
     replies = [c for c in choices if c]
     if len(rows) != len(replies) or any(
@@ -145,11 +166,11 @@ def check_log_probs(
 
 
 def check_segments(
-    answer: str, asked: Asked, context: ParseContext
+    answer: str, asked: Asked, context: ParseContext, form: CheckForm = "name"
 ) -> tuple[list[str], list[tuple[str, ...]]]:
     """The text after the prefix as `classify` segments: the prompt, then one line per check,
     with the replies to read after each line (none after the prompt)."""
-    items = checks(asked)
+    items = checks(asked, context, form)
     segments = [item_prompt(answer, asked, context), *(c.text for c in items)]
     choices: list[tuple[str, ...]] = [(), *(c.replies for c in items)]
     return segments, choices
@@ -182,20 +203,30 @@ def distribution(asked: Asked, replies: Sequence[Sequence[float]]) -> list[float
 
 
 def item_log_probs(
-    model: LanguageModel, answer: str, asked: Asked, context: ParseContext
+    model: LanguageModel,
+    answer: str,
+    asked: Asked,
+    context: ParseContext,
+    form: CheckForm = "name",
 ) -> tuple[float, ...]:
     """The model's log-probability of every candidate of `asked`, floored away from -inf."""
-    probs = distribution(asked, check_log_probs(model, answer, asked, context))
+    probs = distribution(asked, check_log_probs(model, answer, asked, context, form))
     return tuple(math.log(max(p, 1e-9)) for p in probs)
 
 
-def check_targets(asked: Asked, expected: dict[str, object]) -> list[tuple[Check, str]]:
-    """The reply each check should get for a labelled answer (the training targets).
+def check_targets(
+    asked: Asked,
+    expected: dict[str, object],
+    context: ParseContext | None = None,
+    form: CheckForm = "name",
+) -> list[tuple[Check, str]]:
+    """The reply each check (`checks(asked, context, form)`) should get for a labelled answer:
+    the training targets.
 
     An unclear answer trains only its clarity check: whether a feature "mattered" in an answer
     that says nothing is not a question with an answer.
     """
-    items = checks(asked)
+    items = checks(asked, context, form)
     if expected.get("unclear"):
         return [(items[0], NO)]
     targets = [(items[0], YES)]
@@ -230,26 +261,46 @@ _PROBES: tuple[Asked, ...] = (
 )
 
 
-def prompt_fingerprint() -> str:
-    """sha256 of the checks' prompts for a fixed answer to each probe question: what changes
-    when the prefix, a template, or the code that fills them changes."""
+def prompt_fingerprint(form: CheckForm = "name") -> str:
+    """sha256 of the checks' prompts in `form` for a fixed answer to each probe question: what
+    changes when the prefix, a template, or the code that fills them changes."""
     rendered = [item_prefix()]
     for asked in _PROBES:
-        segments, choices = check_segments(_PROBE_ANSWER, asked, _PROBE_CONTEXT)
+        segments, choices = check_segments(_PROBE_ANSWER, asked, _PROBE_CONTEXT, form)
         rendered.append(json.dumps([segments, choices]))
     return hashlib.sha256("\n\0".join(rendered).encode("utf-8")).hexdigest()
 
 
-def check_adapter_prompts(adapter: Path) -> None:
-    """Raise `ParseError` if the adapter in `adapter` was trained on other prompts than the
-    checks now render. A manifest without `prompt_sha256` (an adapter from before it was
-    recorded) is not checked."""
+def _adapter_manifest(adapter: Path) -> dict[str, object]:
     path = adapter / MANIFEST_FILE
     try:
-        recorded = json.loads(path.read_text(encoding="utf-8")).get("prompt_sha256")
-    except (OSError, ValueError, AttributeError) as exc:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
         raise ParseError(f"could not read the adapter manifest {path}: {exc}") from exc
-    now = prompt_fingerprint()
+    if not isinstance(manifest, dict):
+        raise ParseError(f"the adapter manifest {path} is not a JSON object")
+    return manifest
+
+
+def adapter_check_form(adapter: Path) -> CheckForm:
+    """The check form the adapter in `adapter` was trained on (its manifest's `check_form`;
+    "name" for adapters from before forms were recorded)."""
+    form = _adapter_manifest(adapter).get("check_form", "name")
+    for known in CHECK_FORMS:
+        if form == known:
+            return known
+    raise ParseError(
+        f"the adapter in {adapter} names an unknown check form {form!r}; the forms are "
+        f"{CHECK_FORMS}"
+    )
+
+
+def check_adapter_prompts(adapter: Path) -> None:
+    """Raise `ParseError` if the adapter in `adapter` was trained on other prompts than the
+    checks now render in its check form. A manifest without `prompt_sha256` (an adapter from
+    before it was recorded) is not checked."""
+    recorded = _adapter_manifest(adapter).get("prompt_sha256")
+    now = prompt_fingerprint(adapter_check_form(adapter))
     if recorded is not None and recorded != now:
         raise ParseError(
             f"the adapter in {adapter} was trained on prompts with sha256 {recorded}, but the "

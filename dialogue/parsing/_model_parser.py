@@ -22,11 +22,12 @@ import json
 from importlib import resources
 from typing import Literal
 
+from dialogue.model import parser_adapter_dir
 from dialogue.model.seam import LanguageModel
 from dialogue.parsing._asked import Asked, ParseContext
 from dialogue.parsing._calibration import Calibration, load_calibration
 from dialogue.parsing._grounding import Grounding
-from dialogue.parsing._items import item_log_probs, prepare_checks
+from dialogue.parsing._items import CheckForm, adapter_check_form, item_log_probs, prepare_checks
 from dialogue.parsing._parsers import CombinedParser
 
 ITEMS_CALIBRATION_FILE = "parse_calibration_items.json"
@@ -66,23 +67,35 @@ def asks_model(grounding: Grounding, gate: float, involved: bool = False) -> boo
     return "no-evidence" in grounding.flags or max(grounding.probs) < gate
 
 
+def shipped_check_form() -> CheckForm:
+    """The check form of the shipped parser adapter (what the service's model was trained on)."""
+    return adapter_check_form(parser_adapter_dir())
+
+
 class ModelParser(CombinedParser):
-    """Grounding with the fine-tuned model's checks on every answer (or the model alone)."""
+    """Grounding with the fine-tuned model's checks on every answer (or the model alone).
+
+    `check_form` is the form of the check lines (`_items.CHECK_FORMS`) that the model's adapter
+    was trained on: by default the shipped adapter's; give `adapter_check_form(folder)` for a
+    model with another adapter merged.
+    """
 
     def __init__(
         self,
         model: LanguageModel,
         calibration: Calibration | None = None,
         mode: Literal["combined", "lm-only"] = "combined",
+        check_form: CheckForm | None = None,
     ) -> None:
         super().__init__(
             model, calibration if calibration is not None else load_items_calibration(), mode
         )
+        self.check_form: CheckForm = shipped_check_form() if check_form is None else check_form
 
     def model_log_probs(
         self, answer: str, asked: Asked, context: ParseContext
     ) -> tuple[float, ...]:
-        return item_log_probs(self.model, answer, asked, context)
+        return item_log_probs(self.model, answer, asked, context, self.check_form)
 
     def prepare(self, asked: Asked, context: ParseContext) -> None:
         """The model runs the question's part of the checks' prompt (object, question, the

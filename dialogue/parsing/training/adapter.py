@@ -41,6 +41,9 @@ from dialogue.model.lora import (
 from dialogue.model.training_forward import HiddenStates, hidden_states_at
 from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation, ParseContext
 from dialogue.parsing._items import (
+    CHECK_FORMS,
+    CheckForm,
+    adapter_check_form,
     check_adapter_prompts,
     check_segments,
     check_targets,
@@ -83,9 +86,10 @@ class Example:
     marks: tuple[tuple[int, tuple[int, ...], int], ...]
 
 
-def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
-    """One example per answer. An unclear answer trains only its clarity check
-    (`check_targets`); every check line is in its input all the same, as at parse time."""
+def examples(rows: list[dict[str, Any]], encode: Any, form: CheckForm = "name") -> list[Example]:
+    """One example per answer, its check lines in `form`. An unclear answer trains only its
+    clarity check (`check_targets`); every check line is in its input all the same, as at parse
+    time."""
     from dialogue.model.torch_backend import segment_ids
 
     prefix_ids = encode(item_prefix())
@@ -93,11 +97,11 @@ def examples(rows: list[dict[str, Any]], encode: Any) -> list[Example]:
     out: list[Example] = []
     for row in rows:
         asked, context = row_inputs(row)
-        segments, choices = check_segments(row["answer"], asked, context)
+        segments, choices = check_segments(row["answer"], asked, context, form)
         ids, marks = segment_ids(encode, segments, choices)
-        targets = dict(check_targets(asked, row["expected"]))
+        targets = dict(check_targets(asked, row["expected"], context, form))
         trained = []
-        for check, mark in zip(checks(asked), marks, strict=True):
+        for check, mark in zip(checks(asked, context, form), marks, strict=True):
             if check not in targets:
                 continue
             for r in check.replies:
@@ -147,7 +151,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     rows = generate_corpus(args.rows, np.random.default_rng(args.seed), recipe=args.corpus_recipe)
     base, tokenizer, base_sha = load_base(args.threads)
-    data = examples(rows, encoder(tokenizer))
+    data = examples(rows, encoder(tokenizer), args.check_form)
     trained = train_lora(base, tokenizer, data, batch_loss, args)
     manifest = write_manifest(
         args,
@@ -161,7 +165,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             "corpus_rows": len(rows),
             "examples": len(data),
             "checks": sum(len(ex.marks) for ex in data),
-            "prompt_sha256": prompt_fingerprint(),
+            "check_form": args.check_form,
+            "prompt_sha256": prompt_fingerprint(args.check_form),
         },
     )
     if args.dev_rows > 0:
@@ -169,14 +174,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     return manifest
 
 
-def dev_score(model: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Exact-match accuracy of the model alone (`ModelParser`, lm-only) on corpus rows."""
+def dev_score(model: Any, rows: list[dict[str, Any]], form: CheckForm = "name") -> dict[str, Any]:
+    """Exact-match accuracy of the model alone (`ModelParser`, lm-only, checks in `form`) on
+    corpus rows."""
     from collections import Counter
 
     from dialogue.parsing._model_parser import ModelParser
     from dialogue.parsing._output import expected_label
 
-    parser = ModelParser(model, mode="lm-only")
+    parser = ModelParser(model, mode="lm-only", check_form=form)
     right: Counter[str] = Counter()
     total: Counter[str] = Counter()
     for row in rows:
@@ -198,7 +204,7 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
     model = load_model(threads=threads, adapter=out)
     rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True, recipe=DEV_RECIPE)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
-    manifest["dev_score"] = dev_score(model, rows)
+    manifest["dev_score"] = dev_score(model, rows, adapter_check_form(out))
     manifest["dev_corpus"] = {
         "rows": n,
         "seed": seed + 1000,
@@ -221,6 +227,13 @@ def build_arg_parser() -> argparse.ArgumentParser:
         choices=sorted(RECIPES),
         help="how the corpus answers are written: "
         + "; ".join(f"{n}, {r.description}" for n, r in sorted(RECIPES.items())).replace("%", "%%"),
+    )
+    ap.add_argument(
+        "--check-form",
+        default="name",
+        choices=CHECK_FORMS,
+        help="how a feature's check line names it: 'name' (\"consistency mattered?\"), or "
+        "'name-value', with the object's value (\"consistency (powder) mattered?\")",
     )
     add_training_arguments(
         ap,

@@ -165,6 +165,7 @@ def _target(expected: dict[str, Any]) -> object:
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.torch_backend import load_model, parser_adapter_dir
     from dialogue.parsing import (
+        adapter_check_form,
         candidates,
         check_adapter_prompts,
         ground,
@@ -190,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     adapter = args.adapter or parser_adapter_dir()
     check_adapter_prompts(adapter)
+    form = adapter_check_form(adapter)
     model = load_model(threads=args.threads, dtype=args.dtype, adapter=adapter)
     inputs: list[tuple[Any, Any, str, object]] = []
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)
@@ -208,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         g = ground(text, asked, context)
         fit = None
         if not grounding_decides(g):  # the model reads only what grounding does not decide
-            lm = item_log_probs(model, text, asked, context)
+            lm = item_log_probs(model, text, asked, context, form)
             fit = FitRow(asked.kind, design_rows(g.log_probs, lm, cands), cands.index(target))
         answers.append(DevAnswer(g, fit, cands.index(target)))
     sweep: dict[str, float] = {}
