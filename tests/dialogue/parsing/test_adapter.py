@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 
 from dialogue.model import ADAPTER_FILE, MANIFEST_FILE
-from dialogue.parsing import check_adapter_prompts, prompt_fingerprint
+from dialogue.parsing import (
+    CHECK_FORMS,
+    adapter_check_form,
+    check_adapter_prompts,
+    prompt_fingerprint,
+)
 from dialogue.parsing.training.adapter import main
 from dialogue.parsing.training.corpus import corpus_hash, generate_corpus, manifest_recipe
 from tests.paths import ROOT
@@ -36,7 +41,8 @@ def test_the_committed_adapter_matches_its_manifest() -> None:
 
 def test_the_committed_adapter_was_trained_on_the_prompts_the_checks_render() -> None:
     """A template, or the code that fills it, changed without a retraining fails here."""
-    assert _manifest(SHIPPED)["prompt_sha256"] == prompt_fingerprint()
+    form = adapter_check_form(SHIPPED)
+    assert _manifest(SHIPPED)["prompt_sha256"] == prompt_fingerprint(form)
     check_adapter_prompts(SHIPPED)  # raises on a mismatch
 
 
@@ -78,7 +84,7 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
     manifest = _manifest(out)
     assert manifest["steps"] == 2 and len(manifest["loss_curve"]) == 1
     assert manifest["hyperparameters"]["batches"].startswith("grouped by length")
-    assert manifest["prompt_sha256"] == prompt_fingerprint()
+    assert manifest["prompt_sha256"] == prompt_fingerprint() and manifest["check_form"] == "name"
     data = (out / ADAPTER_FILE).read_bytes()
     assert hashlib.sha256(data).hexdigest() == manifest["adapter_sha256"]
     model = load_model(dtype="float32", adapter=out)
@@ -90,14 +96,14 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
 @pytest.mark.model
 def test_a_checkpoint_resumes_only_the_run_that_wrote_it(tmp_path: Path, capsys) -> None:
     """A run killed midway resumes from its checkpoint; another run in the same work dir (here
-    another learning rate, or another corpus recipe) is refused rather than mixed into it."""
+    another learning rate, corpus recipe or check form) is refused rather than mixed into it."""
     work, out = tmp_path / "work", tmp_path / "lora"
     args = ["--rows", "6", "--steps", "2", "--batch", "4", "--rank", "4", "--alpha", "8"]
     args += ["--threads", "1", "--checkpoint-every", "1", "--keep-checkpoint", "--no-dev"]
     args += ["--work-dir", str(work), "--out", str(out)]
     assert main([*args, "--stop-after", "1"]) == 0
     assert (work / "checkpoint.pt").is_file()
-    for other in (["--lr", "1e-3"], ["--corpus-recipe", "3"]):
+    for other in (["--lr", "1e-3"], ["--corpus-recipe", "3"], ["--check-form", "name-value"]):
         with pytest.raises(ValueError, match="holds a checkpoint of another run"):
             main([*args, *other])
     capsys.readouterr()
@@ -118,15 +124,21 @@ def test_training_marks_sit_on_each_check_lines_last_token() -> None:
     encode = encoder(tokenizer)
 
     rows = generate_corpus(40, np.random.default_rng(3))
-    for row, ex in zip(rows, examples(rows, encode), strict=True):
-        assert ex.marks, row
-        for position, options, target in ex.marks:
-            assert tokenizer.decode([ex.ids[position]]).endswith("?")
-            assert 0 <= target < len(options) and len(options) in (2, 3)
-        if row["expected"].get("unclear"):
-            assert len(ex.marks) == 1  # only the clarity check is trained
-        text = tokenizer.decode(list(ex.ids))
-        assert text.endswith("?") and row["answer"].split()[0] in text
+    for form in CHECK_FORMS:
+        for row, ex in zip(rows, examples(rows, encode, form), strict=True):
+            assert ex.marks, row
+            for position, options, target in ex.marks:
+                assert tokenizer.decode([ex.ids[position]]).endswith("?")
+                assert 0 <= target < len(options) and len(options) in (2, 3)
+            if row["expected"].get("unclear"):
+                assert len(ex.marks) == 1  # only the clarity check is trained
+            text = tokenizer.decode(list(ex.ids))
+            assert text.endswith("?") and row["answer"].split()[0] in text
+            if row["question"]["kind"] == "features":
+                feature = row["question"]["features"][0]
+                value = row["object"]["features"][feature]
+                line = f"\n{feature.replace('_', ' ')} ({value}) mattered?"
+                assert (line in text) == (form == "name-value"), (form, line)
 
 
 def test_a_few_steps_on_one_batch_fit_it() -> None:

@@ -12,12 +12,8 @@ import pytest
 
 from dialogue.model.fake import ClassifyCall, FakeLanguageModel, PrepareCall
 from dialogue.parsing import (
-    AskConfirm,
-    AskFeatures,
-    AskLocation,
     Calibration,
     ModelParser,
-    ParseContext,
     ParseError,
     _items,
     candidates,
@@ -27,14 +23,8 @@ from dialogue.parsing import (
     prompt_fingerprint,
 )
 from dialogue.parsing._items import check_targets, item_context, item_prefix, item_prompt
-from inference.domain import load_domain
+from tests.dialogue.parsing.dishwasher_questions import CONFIRM, CUP, DISH, FEATURES, PLACES
 from tests.golden import assert_golden
-
-DISH = load_domain("dishwasher")
-CUP = ParseContext.from_domain(DISH, DISH.object("yellow glass cup"))
-FEATURES = AskFeatures(("color", "material", "type"))
-PLACES = AskLocation(tuple((loc.id, loc.label) for loc in DISH.locations))
-CONFIRM = AskConfirm("Do glass items go on the top rack?")
 
 
 def _log2(p: float) -> list[float]:
