@@ -64,15 +64,15 @@ def make_parser(
     from dialogue.model.torch_backend import load_model, parser_adapter_dir
 
     if name in ("lm", "lm-only"):
-        from dialogue.parsing import ModelParser, adapter_check_form, check_adapter_prompts
+        from dialogue.parsing import ModelParser, check_adapter_prompts
 
         folder = adapter or parser_adapter_dir()
-        check_adapter_prompts(folder)
+        form = check_adapter_prompts(folder)
         tuned = load_model(threads=threads, dtype=dtype, adapter=folder)
         return ModelParser(
             tuned,
             mode="combined" if name == "lm" else "lm-only",
-            check_form=adapter_check_form(folder),
+            check_form=form,
         )
     model = load_model(threads=threads, dtype=dtype)
     if name == "zero-shot":

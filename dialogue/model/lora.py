@@ -301,7 +301,9 @@ def _train(
     def lr_at(step: int) -> float:
         if step < warmup:
             return (step + 1) / warmup
-        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / (total_steps - warmup)))
+        # a one-step run is all warmup: the decay's span is kept above zero for the step after
+        span = max(1, total_steps - warmup)
+        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / span))
 
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, lr_at)
     work = Path(args.work_dir)

@@ -72,6 +72,7 @@ from dialogue.parsing._tables import concepts_of
 
 __all__ = [
     "CALIBRATION_FILE",
+    "CHECK_FORMS",
     "END_OF_TURN",
     "MAX_ANSWER_CHARS",
     "NONE_LABEL",
@@ -84,6 +85,7 @@ __all__ = [
     "Asked",
     "Calibration",
     "CandidateValue",
+    "CheckForm",
     "GroundedParser",
     "Grounding",
     "Kind",
@@ -95,8 +97,6 @@ __all__ = [
     "asked_for",
     "candidate_label",
     "candidates",
-    "CHECK_FORMS",
-    "CheckForm",
     "adapter_check_form",
     "check_adapter_prompts",
     "check_log_probs",

@@ -29,7 +29,7 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 from typing import Literal
 
@@ -50,12 +50,12 @@ from dialogue.parsing._output import candidates
 YES, NO, UNSURE = " yes", " no", " unsure"
 CONFIRM_REPLIES = (YES, NO, UNSURE)
 
-# How a feature's check line names it. "name": "consistency mattered?", the form of the
-# adapters up to v6. "name-value": "consistency (powder) mattered?", the object's value beside
-# the name. An answer that describes the object ("it's a powder") then shares a word with the
+# How a feature's check line names it. "name": "material mattered?", the form of the
+# adapters up to v6. "name-value": "material (glass) mattered?", the object's value beside
+# the name. An answer that describes the object ("it's glass") then shares a word with the
 # line it bears on: adapters trained on names alone read the values of features they never saw
 # as "none" (the object line, far from the check, was not enough). An adapter records its form
-# in its manifest (`adapter_check_form`), and is only ever read with it.
+# in its manifest (`adapter_check_form`; `check_adapter_prompts` returns it), and is read in it.
 CheckForm = Literal["name", "name-value"]
 CHECK_FORMS: tuple[CheckForm, ...] = ("name", "name-value")
 
@@ -119,7 +119,8 @@ def prepare_checks(model: LanguageModel, asked: Asked, context: ParseContext) ->
     model.prepare(item_prefix(), item_context(asked, context))
 
 
-@cache
+# Bounded: in the name-value form the key holds the object's values, which come with requests.
+@lru_cache(maxsize=4096)
 def _check_text(item: str, label: str, value: str = "") -> str:
     return "\n" + render("parse_item.j2", item=item, label=label, value=value).strip()
 
@@ -128,15 +129,19 @@ def checks(
     asked: Asked, context: ParseContext | None = None, form: CheckForm = "name"
 ) -> tuple[Check, ...]:
     """Every check of a question, the clarity check first. In the "name-value" form a feature's
-    line also names the object's value of it (from `context`; none where the object has none)."""
+    line also names the object's value of it (from `context`, which that form needs; none where
+    the object has none)."""
     if form not in CHECK_FORMS:
         raise ParseError(f"unknown check form {form!r}; the forms are {CHECK_FORMS}")
     yes_no = (YES, NO)
     out = [Check("clear", "", _check_text("clear", ""), yes_no)]
     if isinstance(asked, AskFeatures):
-        own = dict(context.object_features) if context is not None else {}
+        if form == "name-value" and context is None:
+            # Name-only lines here would be read, or trained, as if the object had no values.
+            raise ParseError("the 'name-value' check form needs the object's context")
+        object_values = dict(context.object_features) if context is not None else {}
         for f in asked.features:
-            value = _clean(own.get(f, "")) if form == "name-value" else ""
+            value = _clean(object_values.get(f, "")) if form == "name-value" else ""
             out.append(Check("feature", f, _check_text("feature", _display(f), value), yes_no))
     elif isinstance(asked, AskConfirm):
         out.append(Check("confirm", "", _check_text("confirm", ""), CONFIRM_REPLIES))
@@ -278,15 +283,22 @@ def _adapter_manifest(adapter: Path) -> dict[str, object]:
     except (OSError, ValueError) as exc:
         raise ParseError(f"could not read the adapter manifest {path}: {exc}") from exc
     if not isinstance(manifest, dict):
-        raise ParseError(f"the adapter manifest {path} is not a JSON object")
+        raise ParseError(
+            f"the adapter manifest {path} is not a JSON object, it holds a "
+            f"{type(manifest).__name__}"
+        )
     return manifest
 
 
 def adapter_check_form(adapter: Path) -> CheckForm:
     """The check form the adapter in `adapter` was trained on (its manifest's `check_form`;
     "name" for adapters from before forms were recorded)."""
-    form = _adapter_manifest(adapter).get("check_form", "name")
-    for known in CHECK_FORMS:
+    return _check_form_of(adapter, _adapter_manifest(adapter))
+
+
+def _check_form_of(adapter: Path, manifest: dict[str, object]) -> CheckForm:
+    form = manifest.get("check_form", "name")
+    for known in CHECK_FORMS:  # the loop, not `in`, gives the type checker the literal
         if form == known:
             return known
     raise ParseError(
@@ -295,15 +307,18 @@ def adapter_check_form(adapter: Path) -> CheckForm:
     )
 
 
-def check_adapter_prompts(adapter: Path) -> None:
-    """Raise `ParseError` if the adapter in `adapter` was trained on other prompts than the
-    checks now render in its check form. A manifest without `prompt_sha256` (an adapter from
-    before it was recorded) is not checked."""
-    recorded = _adapter_manifest(adapter).get("prompt_sha256")
-    now = prompt_fingerprint(adapter_check_form(adapter))
+def check_adapter_prompts(adapter: Path) -> CheckForm:
+    """The check form of the adapter in `adapter`, once its prompts are known to be the ones the
+    checks now render in that form: `ParseError` if it was trained on others. A manifest without
+    `prompt_sha256` (an adapter from before it was recorded) is not checked."""
+    manifest = _adapter_manifest(adapter)
+    form = _check_form_of(adapter, manifest)
+    recorded = manifest.get("prompt_sha256")
+    now = prompt_fingerprint(form)
     if recorded is not None and recorded != now:
         raise ParseError(
             f"the adapter in {adapter} was trained on prompts with sha256 {recorded}, but the "
             f"checks' prompts now hash to {now}: retrain it (the command is in its manifest) or "
             "restore the prompts it was trained on"
         )
+    return form

@@ -161,3 +161,19 @@ def test_report_has_accuracy_by_category_and_the_outcomes_changed_against_ground
     assert against["changed"] >= against["broken"]
     errors = {json.loads(line)["id"] for line in (out / "errors.jsonl").read_text().splitlines()}
     assert against["broken"] == len(errors)
+
+
+def test_the_model_parsers_read_their_adapter_in_its_check_form(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`--parser lm` and `lm-only` read an adapter with the check form its manifest records (the
+    model is a fake here: what is checked is the form the parser is built with)."""
+    from dialogue.model import FakeLanguageModel, torch_backend
+    from dialogue.parsing import ModelParser, prompt_fingerprint
+
+    monkeypatch.setattr(torch_backend, "load_model", lambda **_: FakeLanguageModel())
+    manifest = {"check_form": "name-value", "prompt_sha256": prompt_fingerprint("name-value")}
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    for name in ("lm", "lm-only"):
+        parser = parse_eval.make_parser(name, adapter=tmp_path)
+        assert isinstance(parser, ModelParser) and parser.check_form == "name-value"

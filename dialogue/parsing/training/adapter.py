@@ -43,7 +43,6 @@ from dialogue.parsing._asked import AskConfirm, Asked, AskFeatures, AskLocation,
 from dialogue.parsing._items import (
     CHECK_FORMS,
     CheckForm,
-    adapter_check_form,
     check_adapter_prompts,
     check_segments,
     check_targets,
@@ -200,11 +199,11 @@ def record_dev_score(out: Path, n: int, seed: int, threads: int) -> dict[str, An
     and record it in its manifest; the rows are `DEV_RECIPE`'s."""
     from dialogue.model.torch_backend import load_model
 
-    check_adapter_prompts(out)
+    form = check_adapter_prompts(out)
     model = load_model(threads=threads, adapter=out)
     rows = generate_corpus(n, np.random.default_rng(seed + 1000), dev=True, recipe=DEV_RECIPE)
     manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8"))
-    manifest["dev_score"] = dev_score(model, rows, adapter_check_form(out))
+    manifest["dev_score"] = dev_score(model, rows, form)
     manifest["dev_corpus"] = {
         "rows": n,
         "seed": seed + 1000,
@@ -232,8 +231,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
         "--check-form",
         default="name",
         choices=CHECK_FORMS,
-        help="how a feature's check line names it: 'name' (\"consistency mattered?\"), or "
-        "'name-value', with the object's value (\"consistency (powder) mattered?\")",
+        help="how a feature's check line names it: 'name' (\"material mattered?\"), or "
+        "'name-value', with the object's value (\"material (glass) mattered?\")",
     )
     add_training_arguments(
         ap,

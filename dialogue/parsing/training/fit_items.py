@@ -165,7 +165,6 @@ def _target(expected: dict[str, Any]) -> object:
 def main(argv: list[str] | None = None) -> int:
     from dialogue.model.torch_backend import load_model, parser_adapter_dir
     from dialogue.parsing import (
-        adapter_check_form,
         candidates,
         check_adapter_prompts,
         ground,
@@ -190,8 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     adapter = args.adapter or parser_adapter_dir()
-    check_adapter_prompts(adapter)
-    form = adapter_check_form(adapter)
+    form = check_adapter_prompts(adapter)
     model = load_model(threads=args.threads, dtype=args.dtype, adapter=adapter)
     inputs: list[tuple[Any, Any, str, object]] = []
     dev = generate_corpus(args.rows, np.random.default_rng(args.seed), dev=True)

@@ -94,6 +94,18 @@ def test_a_smoke_training_writes_an_adapter_that_loads(tmp_path: Path) -> None:
 
 
 @pytest.mark.model
+def test_a_smoke_training_in_the_name_value_form_records_it(tmp_path: Path) -> None:
+    out = tmp_path / "lora"
+    args = ["--rows", "6", "--steps", "1", "--batch", "4", "--rank", "4", "--alpha", "8"]
+    args += ["--threads", "1", "--no-dev", "--check-form", "name-value"]
+    assert main([*args, "--work-dir", str(tmp_path / "work"), "--out", str(out)]) == 0
+    manifest = _manifest(out)
+    assert manifest["check_form"] == "name-value"
+    assert manifest["prompt_sha256"] == prompt_fingerprint("name-value") != prompt_fingerprint()
+    assert check_adapter_prompts(out) == "name-value"
+
+
+@pytest.mark.model
 def test_a_checkpoint_resumes_only_the_run_that_wrote_it(tmp_path: Path, capsys) -> None:
     """A run killed midway resumes from its checkpoint; another run in the same work dir (here
     another learning rate, corpus recipe or check form) is refused rather than mixed into it."""

@@ -14,13 +14,13 @@ from dialogue.parsing import (
     ModelParser,
     ParseContext,
     ParseError,
+    _model_parser,
     adapter_check_form,
     check_adapter_prompts,
     checks,
     prompt_fingerprint,
 )
 from dialogue.parsing._items import check_segments, check_targets
-from dialogue.parsing._model_parser import shipped_check_form
 from tests.dialogue.parsing.dishwasher_questions import CONFIRM, CUP, FEATURES, PLACES
 from tests.golden import assert_golden
 
@@ -56,9 +56,12 @@ def test_a_feature_the_object_has_no_value_for_is_named_alone() -> None:
     bare = ParseContext("mystery box", (("color", "red"),))
     lines = [c.text for c in checks(AskFeatures(("color", "heft")), bare, "name-value")[1:]]
     assert lines == ["\ncolor (red) mattered?", "\nheft mattered?"]
-    assert [c.text for c in checks(FEATURES, None, "name-value")] == [
-        c.text for c in checks(FEATURES)
-    ]
+    # without the object there is no value to name: refused, not read as names alone
+    with pytest.raises(ParseError, match="'name-value' check form needs the object's context"):
+        checks(FEATURES, None, "name-value")
+    with pytest.raises(ParseError, match="needs the object's context"):
+        check_targets(FEATURES, {"features": ["color"]}, None, "name-value")
+    assert checks(CONFIRM, None, "name-value") == checks(CONFIRM)  # no feature lines to fill
 
 
 def test_a_value_is_cleaned_like_every_other_text_of_the_prompt() -> None:
@@ -70,6 +73,8 @@ def test_a_value_is_cleaned_like_every_other_text_of_the_prompt() -> None:
 def test_an_unknown_form_is_refused_by_name() -> None:
     with pytest.raises(ParseError, match="unknown check form 'values'"):
         checks(FEATURES, CUP, "values")  # type: ignore[arg-type]
+    with pytest.raises(ParseError, match="unknown check form 'values'"):
+        ModelParser(FakeLanguageModel(), check_form="values")  # type: ignore[arg-type]
 
 
 def test_the_training_targets_are_the_checks_of_the_form() -> None:
@@ -91,7 +96,7 @@ def test_each_form_has_its_own_prompt_hash_and_an_adapter_is_checked_in_its_own(
     assert named == prompt_fingerprint() and named != valued
     folder = _adapter_folder(tmp_path, check_form="name-value", prompt_sha256=valued)
     assert adapter_check_form(folder) == "name-value"
-    check_adapter_prompts(folder)
+    assert check_adapter_prompts(folder) == "name-value"  # checked in its form, and said
     _adapter_folder(tmp_path, check_form="name-value", prompt_sha256=named)
     with pytest.raises(ParseError, match="trained on prompts with sha256"):
         check_adapter_prompts(folder)
@@ -107,13 +112,30 @@ def test_an_adapter_without_a_form_is_read_by_name_and_an_unknown_form_is_refuse
         adapter_check_form(folder)
     assert str(folder) in str(err.value)
     _adapter_folder(tmp_path).joinpath("manifest.json").write_text("[1]", encoding="utf-8")
-    with pytest.raises(ParseError, match="is not a JSON object"):
+    with pytest.raises(ParseError, match="is not a JSON object, it holds a list"):
         adapter_check_form(folder)
 
 
-def test_the_model_parser_reads_with_its_form_and_by_default_the_shipped_adapters() -> None:
-    model = FakeLanguageModel()
-    ModelParser(model, mode="lm-only", check_form="name-value").parse("glass", FEATURES, CUP)
-    (call,) = [c for c in model.calls if isinstance(c, ClassifyCall)]
-    assert list(call.segments) == check_segments("glass", FEATURES, CUP, "name-value")[0]
-    assert ModelParser(FakeLanguageModel()).check_form == shipped_check_form()
+def _segments_read(parser: ModelParser) -> list[str]:
+    parser.parse("glass", FEATURES, CUP)
+    (call,) = [c for c in parser.model.calls if isinstance(c, ClassifyCall)]  # type: ignore[attr-defined]
+    return list(call.segments)
+
+
+def test_the_model_parser_reads_with_the_form_it_is_given() -> None:
+    for form in CHECK_FORMS:
+        parser = ModelParser(FakeLanguageModel(), mode="lm-only", check_form=form)
+        assert _segments_read(parser) == check_segments("glass", FEATURES, CUP, form)[0]
+
+
+def test_by_default_the_model_parser_reads_with_the_shipped_adapters_form(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The service builds its parser without a form: it follows the shipped adapter's manifest."""
+    shipped = _adapter_folder(tmp_path, check_form="name-value")
+    monkeypatch.setattr(_model_parser, "parser_adapter_dir", lambda: shipped)
+    parser = ModelParser(FakeLanguageModel(), mode="lm-only")
+    assert parser.check_form == "name-value"
+    assert _segments_read(parser) == check_segments("glass", FEATURES, CUP, "name-value")[0]
+    _adapter_folder(tmp_path, prompt_sha256=prompt_fingerprint())  # an adapter from before forms
+    assert ModelParser(FakeLanguageModel()).check_form == "name"
