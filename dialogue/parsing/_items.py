@@ -60,6 +60,14 @@ CheckForm = Literal["name", "name-value"]
 CHECK_FORMS: tuple[CheckForm, ...] = ("name", "name-value")
 
 
+def known_check_form(form: object) -> CheckForm:
+    """`form` as a check form, or `ParseError` naming it and the forms there are."""
+    for known in CHECK_FORMS:  # the loop, not `in`, gives the type checker the literal
+        if form == known:
+            return known
+    raise ParseError(f"unknown check form {form!r}; the forms are {CHECK_FORMS}")
+
+
 @dataclass(frozen=True, slots=True)
 class Check:
     """One check of an answer: its line (a segment after the prompt) and the replies allowed."""
@@ -131,17 +139,18 @@ def checks(
     """Every check of a question, the clarity check first. In the "name-value" form a feature's
     line also names the object's value of it (from `context`, which that form needs; none where
     the object has none)."""
-    if form not in CHECK_FORMS:
-        raise ParseError(f"unknown check form {form!r}; the forms are {CHECK_FORMS}")
+    known_check_form(form)
     yes_no = (YES, NO)
     out = [Check("clear", "", _check_text("clear", ""), yes_no)]
     if isinstance(asked, AskFeatures):
-        if form == "name-value" and context is None:
-            # Name-only lines here would be read, or trained, as if the object had no values.
-            raise ParseError("the 'name-value' check form needs the object's context")
-        object_values = dict(context.object_features) if context is not None else {}
+        object_values: dict[str, str] = {}
+        if form == "name-value":
+            if context is None:
+                # Name-only lines here would be read, or trained, as if the object had no values.
+                raise ParseError("the 'name-value' check form needs the object's context")
+            object_values = dict(context.object_features)
         for f in asked.features:
-            value = _clean(object_values.get(f, "")) if form == "name-value" else ""
+            value = _clean(object_values.get(f, ""))
             out.append(Check("feature", f, _check_text("feature", _display(f), value), yes_no))
     elif isinstance(asked, AskConfirm):
         out.append(Check("confirm", "", _check_text("confirm", ""), CONFIRM_REPLIES))
@@ -297,14 +306,10 @@ def adapter_check_form(adapter: Path) -> CheckForm:
 
 
 def _check_form_of(adapter: Path, manifest: dict[str, object]) -> CheckForm:
-    form = manifest.get("check_form", "name")
-    for known in CHECK_FORMS:  # the loop, not `in`, gives the type checker the literal
-        if form == known:
-            return known
-    raise ParseError(
-        f"the adapter in {adapter} names an unknown check form {form!r}; the forms are "
-        f"{CHECK_FORMS}"
-    )
+    try:
+        return known_check_form(manifest.get("check_form", "name"))
+    except ParseError as exc:
+        raise ParseError(f"the adapter in {adapter}: {exc}") from exc
 
 
 def check_adapter_prompts(adapter: Path) -> CheckForm:

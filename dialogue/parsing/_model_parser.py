@@ -24,14 +24,14 @@ from typing import Literal
 
 from dialogue.model import parser_adapter_dir
 from dialogue.model.seam import LanguageModel
-from dialogue.parsing._asked import Asked, ParseContext, ParseError
+from dialogue.parsing._asked import Asked, ParseContext
 from dialogue.parsing._calibration import Calibration, load_calibration
 from dialogue.parsing._grounding import Grounding
 from dialogue.parsing._items import (
-    CHECK_FORMS,
     CheckForm,
     adapter_check_form,
     item_log_probs,
+    known_check_form,
     prepare_checks,
 )
 from dialogue.parsing._parsers import CombinedParser
@@ -96,9 +96,9 @@ class ModelParser(CombinedParser):
         super().__init__(
             model, calibration if calibration is not None else load_items_calibration(), mode
         )
-        if check_form is not None and check_form not in CHECK_FORMS:
-            raise ParseError(f"unknown check form {check_form!r}; the forms are {CHECK_FORMS}")
-        self.check_form: CheckForm = shipped_check_form() if check_form is None else check_form
+        self.check_form: CheckForm = (
+            shipped_check_form() if check_form is None else known_check_form(check_form)
+        )
 
     def model_log_probs(
         self, answer: str, asked: Asked, context: ParseContext
