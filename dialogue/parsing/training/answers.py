@@ -62,6 +62,9 @@ class Recipe:
     clauses: bool = False
     # A value after an article ("a glass one").
     articles: bool = False
+    # The share of features rows that are answers in people's own words (`natural.py`) instead
+    # of a templated answer.
+    natural_share: float = 0.0
 
 
 # Numbered, and recorded in an adapter's manifest, so its corpus is drawn again the same way.
@@ -81,6 +84,11 @@ RECIPES = {
         "and values after an article",
         other_words_share=0.3,
         articles=True,
+    ),
+    4: Recipe(
+        "recipe 1, with 30% of the features answers in people's own words "
+        "(natural_answers.jsonl) instead of templated ones",
+        natural_share=0.3,
     ),
 }
 # Pronouns, which no article can go before ("a mine one").

@@ -53,6 +53,7 @@ from dialogue.parsing.training.domains import (
     make_domain,
     pick,
 )
+from dialogue.parsing.training.natural import NaturalDeck, natural_answers, natural_domain
 from dialogue.parsing.training.phrases import CONFIRM_TEXTS, NOUNS
 from dialogue.parsing.training.synth import (
     HELD_OUT_DIR,
@@ -138,17 +139,42 @@ def surface(rng: np.random.Generator, text: str) -> str:
     return text
 
 
-def _row(rng: np.random.Generator, dom: SynthDomain, recipe: int) -> dict[str, Any]:
-    obj = {c.name: str(pick(rng, values)) for c, values in dom.features}
-    first = next(iter(obj.values()))
-    noun = str(pick(rng, NOUNS))
-    name = f"{first.replace('-', ' ')} {noun}" if rng.random() < 0.7 else noun
-    base = {
+def _base(dom: SynthDomain, name: str, obj: dict[str, str]) -> dict[str, Any]:
+    return {
         "object": {"name": name, "features": obj},
         "feature_values": {c.name: list(values) for c, values in dom.features},
         "locations": [[i, label] for i, label, _ in dom.locations],
     }
+
+
+def _natural_row(rng: np.random.Generator, dom: SynthDomain, deck: NaturalDeck) -> dict[str, Any]:
+    """A features row whose answer a person wrote (`natural.py`), in a domain of its concepts
+    with `dom`'s places; every feature of the object is offered."""
+    item = deck.deal()
+    dom = natural_domain(rng, item, dom)
+    obj = dict(item.features)
+    question = {"kind": "features", "features": list(obj)}
+    return {
+        **_base(dom, item.object_name, obj),
+        "question": question,
+        "answer": item.answer,
+        "expected": item.expected(),
+        "style": f"natural-{item.style}",
+    }
+
+
+def _row(
+    rng: np.random.Generator, dom: SynthDomain, recipe: int, deck: NaturalDeck | None = None
+) -> dict[str, Any]:
+    obj = {c.name: str(pick(rng, values)) for c, values in dom.features}
+    first = next(iter(obj.values()))
+    noun = str(pick(rng, NOUNS))
+    name = f"{first.replace('-', ' ')} {noun}" if rng.random() < 0.7 else noun
+    base = _base(dom, name, obj)
     kind = rng.random()
+    # Recipe 1's draw is pinned, so the natural answers' draw comes only in recipes with them.
+    if deck is not None and kind < 0.55 and rng.random() < RECIPES[recipe].natural_share:
+        return _natural_row(rng, dom, deck)
     if kind < 0.55:
         n = len(dom.features)
         offered = list(range(n))
@@ -190,6 +216,10 @@ def generate_corpus(
     pool = [c for c in concepts() if is_dev_concept(c.name) == dev]
     skip = held_out_answers() if held_out is None else held_out
     banned = held_out_concept_pattern()
+    # Natural answers are over training concepts, so dev rows never take them.
+    deck = (
+        NaturalDeck(rng, natural_answers()) if RECIPES[recipe].natural_share and not dev else None
+    )
     rows: list[dict[str, Any]] = []
     attempts = 0
     while len(rows) < n:
@@ -199,7 +229,7 @@ def generate_corpus(
         dom = make_domain(rng, pool)
         if rng.random() < HOUSEHOLD_SHARE:
             dom = replace(dom, locations=household_places(rng))
-        row = _row(rng, dom, recipe)
+        row = _row(rng, dom, recipe, deck)
         if normalise_answer(row["answer"]) in skip:
             continue
         if banned is not None and banned.search(json.dumps(row)):

@@ -111,6 +111,14 @@ def _value_word_terms(known: Sequence[Concept]) -> ValueWordTerms:
     return tuple(out)
 
 
+def dev_concept_terms(known: Sequence[Concept]) -> tuple[tuple[str, str, re.Pattern[str]], ...]:
+    """(concept, term, pattern) for the name, paraphrases and values of every dev concept: words
+    no training answer may say, since the dev score reads them as never seen."""
+    return tuple(
+        (concept, term, pattern) for concept, term, dev, pattern in _value_word_terms(known) if dev
+    )
+
+
 def _whole_words(term: str) -> re.Pattern[str]:
     """`term` as whole words, hyphens and spaces alike, with an optional plural ending."""
     words = [re.escape(w) for w in re.split(r"[\s-]+", term.casefold()) if w]

@@ -83,10 +83,10 @@ def test_recipe_one_is_still_the_draw_from_before_recipes() -> None:
 
 
 def test_an_unknown_recipe_is_refused_by_name() -> None:
-    named = "unknown corpus recipe 9; the recipes are [1, 2, 3]"
+    named = "unknown corpus recipe 9; the recipes are [1, 2, 3, 4]"
     with pytest.raises(ValueError, match=re.escape(named)):
         generate_corpus(4, np.random.default_rng(0), recipe=9)
-    assert sorted(RECIPES) == [1, 2, 3]
+    assert sorted(RECIPES) == [1, 2, 3, 4]
 
 
 # Answer styles that name only the features they count ("it's runny, I think").
