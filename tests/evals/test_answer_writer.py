@@ -14,6 +14,7 @@ import pytest
 
 import inference as inf
 from dialogue.parsing.training import answers as corpus_answers
+from dialogue.parsing.training import natural
 from dialogue.parsing.training import phrases as corpus_phrases
 from dialogue.parsing.training import synth as synth_answers
 from evals import answer_writer as aw
@@ -120,6 +121,28 @@ def test_no_frame_of_the_writer_is_a_frame_of_the_training_generators():
     assert len(grid) > 50 and len(taught) > 300, (len(grid), len(taught))
     shared = sorted(f"{f!r}: {grid[f]} and {taught[f]}" for f in set(grid) & set(taught))
     assert not shared, "\n".join(shared)
+
+
+def _said_in(frame: str) -> re.Pattern[str]:
+    """A whole normalised answer that a frame ("every one of those bar {}") writes, any slot."""
+    return re.compile("^" + ".+".join(re.escape(part) for part in frame.split("{}")) + "$")
+
+
+def test_no_natural_training_answer_is_written_by_a_frame_of_the_writer():
+    """Answers people wrote for the corpus (recipe 4) are not templates, so the frame check above
+    cannot see them: none may be an answer some frame of the writer would write, whatever its
+    slot holds. A frame of fewer than two words of its own ("{}", "{}?") says nothing."""
+    grid = _phrase_tables(aw, skip=frozenset({"STYLES"}))
+    frames = {f: _said_in(f) for f in grid if len(re.sub(r"\{\}", " ", f).split()) >= 2}
+    written = [
+        re.sub(r"\s+", " ", item.answer.casefold()).strip(" .!?,")
+        for item in natural.natural_answers()
+    ]
+    assert len(frames) > 40 and len(written) > 1000
+    shared = [f"{a!r}: {grid[f]} {f!r}" for f, p in frames.items() for a in written if p.match(a)]
+    assert not shared, "\n".join(shared)
+    # The check would see one: the writer's own complement frame, filled in.
+    assert frames["every one of those bar {}"].match("every one of those bar the smell")
 
 
 def test_writer_is_deterministic_and_varied():

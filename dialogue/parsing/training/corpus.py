@@ -10,6 +10,8 @@ asked and answered in turn, another object's reason set against this one's, valu
 not in the domain's value list), two-part answers, rambling, a little non-English and unclear or
 hostile ones (always labelled unclear). From recipe 2 (`answers.RECIPES`), values are also said in
 other words (`value_words.txt`: "it's runny" for liquid) and after an article ("a glass one").
+In recipe 4, a share of the features rows are answers people wrote in their own words
+(`natural.py`, `natural_answers.jsonl`), over the training concepts only.
 
 Held out, three ways:
 - a share of the concepts (`is_dev_concept`) never appears in training rows; dev rows use only
