@@ -35,6 +35,7 @@ from dialogue.parsing.training.domains import (
     dev_concept_terms,
     is_dev_concept,
 )
+from dialogue.parsing.training.synth import normalise_answer
 
 NATURAL_ANSWERS_FILE = Path(__file__).with_name("natural_answers.jsonl")
 
@@ -95,6 +96,15 @@ def _fields(raw: Any) -> tuple[str, dict[str, Any], str, Any, str]:
     return name.strip(), features, answer.strip(), raw["mattered"], style
 
 
+def _no_repeated_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object whose keys are all different (json keeps the last of a repeated key)."""
+    keys = [k for k, _ in pairs]
+    repeated = sorted({k for k in keys if keys.count(k) > 1})
+    if repeated:
+        raise ValueError(f"the key {repeated[0]!r} is given twice")
+    return dict(pairs)
+
+
 def _mattered(mattered: Any, offered: Sequence[str]) -> tuple[str, ...] | None:
     if mattered == UNCLEAR:
         return None
@@ -132,11 +142,34 @@ def natural_answer_fault(
         return f"unknown style {item.style!r}; the styles are {sorted(NATURAL_STYLES)}"
     if len(item.answer) > MAX_NATURAL_CHARS:
         return f"an answer of {len(item.answer)} characters (at most {MAX_NATURAL_CHARS})"
-    text = item.answer.casefold()
-    for concept, term, pattern in dev_concept_terms(known) if dev_terms is None else dev_terms:
-        if pattern.search(text):
-            return f"{term!r}, a word of the dev concept {concept!r}, held out of training"
+    label_fault = _style_label_fault(item)
+    if label_fault:
+        return label_fault
+    # The object's name is in the prompt too, so neither may say a held-out word.
+    for field, text in (("answer", item.answer), ("object", item.object_name)):
+        for concept, term, pattern in dev_concept_terms(known) if dev_terms is None else dev_terms:
+            if pattern.search(text.casefold()):
+                return (
+                    f"the {field} says {term!r}, a word of the dev concept {concept!r}, held "
+                    "out of training"
+                )
     return None
+
+
+def _style_label_fault(item: NaturalAnswer) -> str | None:
+    """A style that contradicts the label: the styles that say what the label is must agree."""
+    offered = {name for name, _ in item.features}
+    if (item.style == UNCLEAR) != (item.mattered is None):
+        return f"style {item.style!r} with the label {_label(item)}"
+    if item.style == "none" and item.mattered:
+        return f"style 'none' with the label {_label(item)}"
+    if item.style == "all" and set(item.mattered or ()) != offered:
+        return f"style 'all' with the label {_label(item)}, not every offered feature"
+    return None
+
+
+def _label(item: NaturalAnswer) -> str:
+    return UNCLEAR if item.mattered is None else repr(list(item.mattered))
 
 
 def parse_natural(
@@ -152,7 +185,9 @@ def parse_natural(
             continue
         where = f"{source}, line {number}"
         try:
-            name, features, answer, mattered, style = _fields(json.loads(line))
+            name, features, answer, mattered, style = _fields(
+                json.loads(line, object_pairs_hook=_no_repeated_keys)
+            )
             item = NaturalAnswer(
                 name,
                 tuple(features.items()),
@@ -165,12 +200,17 @@ def parse_natural(
         fault = natural_answer_fault(item, known, dev_terms)
         if fault:
             raise ValueError(f"{where}: {fault}")
-        key = " ".join(item.answer.casefold().split())
+        key = answer_key(item.answer)
         if key in seen:
             raise ValueError(f"{where}: the answer {item.answer!r} is line {seen[key]}'s too")
         seen[key] = number
         out.append(item)
     return tuple(out)
+
+
+def answer_key(answer: str) -> str:
+    """How two answers are told apart: case, spacing and end punctuation aside."""
+    return normalise_answer(answer).strip(" .!?,")
 
 
 @cache
@@ -207,5 +247,5 @@ class NaturalDeck:
 
     def deal(self) -> NaturalAnswer:
         if not self._order:
-            self._order = [int(i) for i in self._rng.permutation(len(self._items))][::-1]
-        return self._items[self._order.pop()]
+            self._order = [int(i) for i in self._rng.permutation(len(self._items))]
+        return self._items[self._order.pop(0)]

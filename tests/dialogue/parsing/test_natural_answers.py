@@ -12,6 +12,7 @@ import pytest
 
 from dialogue.parsing.training.corpus import (
     RECIPES,
+    corpus_hash,
     generate_corpus,
     held_out_concept_pattern,
 )
@@ -25,6 +26,7 @@ from dialogue.parsing.training.natural import (
     parse_natural,
 )
 from dialogue.parsing.training.synth import held_out_answers, normalise_answer
+from tests.paths import ROOT
 
 FLOW = Concept("flow", ("how it flows",), ("thick", "thin", "set-solid"))
 SHADE = Concept("shade", ("the shade",), ("pale", "dark"))
@@ -65,9 +67,13 @@ def test_none_and_unclear_answers_have_their_labels() -> None:
 @pytest.mark.parametrize(
     ("line", "named"),
     [
-        ("{not json", "line 1: Expecting property name"),
-        ('["a list"]', "line 1: expected an object, got list"),
-        (json.dumps({"object": "x"}), "line 1: missing features, answer, mattered, style"),
+        ("{not json", "Expecting property name"),
+        ('["a list"]', "expected an object, got list"),
+        (json.dumps({"object": "x"}), "missing features, answer, mattered, style"),
+        (
+            '{"object": "jar", "features": {"flow": "thick", "flow": "thin"}}',
+            "the key 'flow' is given twice",
+        ),
         (_line(object=" "), "object must be a non-empty string, got ' '"),
         (_line(features={"flow": 3}), "features must map concept names to values"),
         (_line(answer=""), "answer must be a non-empty string"),
@@ -85,20 +91,27 @@ def test_none_and_unclear_answers_have_their_labels() -> None:
         (_line(answer="x" * 401), "an answer of 401 characters (at most 400)"),
         (
             _line(answer="you can feel the moisture"),
-            "'the moisture', a word of the dev concept 'wetness', held out of training",
+            "the answer says 'the moisture', a word of the dev concept 'wetness', held out",
         ),
-        (_line(answer="it's not wet"), "'wet', a word of the dev concept 'wetness'"),
+        (_line(answer="it's not wet"), "the answer says 'wet', a word of the dev concept"),
+        (_line(object="wet wipes"), "the object says 'wet', a word of the dev concept 'wetness'"),
+        (_line(style="unclear"), "style 'unclear' with the label ['flow']"),
+        (_line(mattered="unclear"), "style 'value-word' with the label unclear"),
+        (_line(style="none"), "style 'none' with the label ['flow']"),
+        (_line(style="all"), "style 'all' with the label ['flow'], not every offered feature"),
     ],
 )
 def test_a_bad_line_is_refused_by_its_number(line: str, named: str) -> None:
-    with pytest.raises(ValueError, match=re.escape(named)):
+    where = "natural_answers.jsonl, line 1: "
+    with pytest.raises(ValueError, match="^" + re.escape(where) + ".*" + re.escape(named)):
         parse_natural(line, KNOWN, "natural_answers.jsonl")
 
 
 def test_an_answer_given_twice_is_refused_with_both_lines() -> None:
-    text = _line() + "\n" + _line(answer="It  barely pours", mattered=[], style="none")
+    """Told apart as answers are: case, spacing and end punctuation aside."""
+    text = _line() + "\n" + _line(answer="It  barely pours!", mattered=[], style="none")
     with pytest.raises(
-        ValueError, match=re.escape("line 2: the answer 'It  barely pours' is line 1")
+        ValueError, match=re.escape("line 2: the answer 'It  barely pours!' is line 1")
     ):
         parse_natural(text, KNOWN)
 
@@ -122,8 +135,21 @@ def test_no_shipped_natural_answer_is_an_eval_answer_or_says_an_eval_concept() -
     assert banned is not None and held_out
     shared = [i.answer for i in natural_answers() if normalise_answer(i.answer) in held_out]
     assert not shared
-    said = [i.answer for i in natural_answers() if banned.search(json.dumps(i.answer))]
+    said = [i.answer for i in natural_answers() if banned.search(json.dumps(_as_dict(i)))]
     assert not said
+    eval_objects = {
+        obj["name"].casefold()
+        for path in (ROOT / "evals" / "datasets" / "domains").glob("*.json")
+        for obj in json.loads(path.read_text(encoding="utf-8"))["objects"]
+    }
+    assert eval_objects
+    assert not [
+        i.object_name for i in natural_answers() if i.object_name.casefold() in eval_objects
+    ]
+
+
+def _as_dict(item: NaturalAnswer) -> dict[str, object]:
+    return {"object": item.object_name, "features": dict(item.features), "answer": item.answer}
 
 
 def test_a_natural_domain_holds_the_objects_values_and_the_given_places() -> None:
@@ -171,8 +197,17 @@ def test_recipe_four_mixes_natural_answers_into_the_features_rows_with_their_lab
     assert len({r["answer"] for r in natural}) == len(natural)  # no repeat before the deck ends
 
 
-def test_dev_rows_and_recipe_one_take_no_natural_answer() -> None:
+def test_dev_rows_take_no_natural_answer() -> None:
+    """Natural answers are over training concepts: dev rows, over the held-out ones, never
+    take one, even in recipe 4."""
     dev = generate_corpus(300, np.random.default_rng(1), dev=True, recipe=4)
-    plain = generate_corpus(300, np.random.default_rng(1), recipe=1)
-    for rows in (dev, plain):
-        assert not [r for r in rows if str(r["style"]).startswith("natural-")]
+    assert not [r for r in dev if str(r["style"]).startswith("natural-")]
+    assert all(is_dev_concept(name) for r in dev for name in r["feature_values"])
+
+
+def test_recipe_four_is_drawn_again_the_same_from_its_seed() -> None:
+    first = generate_corpus(300, np.random.default_rng(4), recipe=4)
+    again = generate_corpus(300, np.random.default_rng(4), recipe=4)
+    other = generate_corpus(300, np.random.default_rng(5), recipe=4)
+    assert corpus_hash(first) == corpus_hash(again) != corpus_hash(other)
+    assert [r["answer"] for r in first] == [r["answer"] for r in again]
