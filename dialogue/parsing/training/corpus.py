@@ -153,11 +153,11 @@ def _natural_row(rng: np.random.Generator, dom: SynthDomain, deck: NaturalDeck) 
     """A features row whose answer a person wrote (`natural.py`), in a domain of its concepts
     with `dom`'s places; every feature of the object is offered."""
     item = deck.deal()
-    dom = natural_domain(rng, item, dom)
     obj = dict(item.features)
     question = {"kind": "features", "features": list(obj)}
+    # No `surface` pass: a person wrote the answer, typos and casing included.
     return {
-        **_base(dom, item.object_name, obj),
+        **_base(natural_domain(rng, item, dom), item.object_name, obj),
         "question": question,
         "answer": item.answer,
         "expected": item.expected(),

@@ -111,7 +111,10 @@ def _value_word_terms(known: Sequence[Concept]) -> ValueWordTerms:
     return tuple(out)
 
 
-def dev_concept_terms(known: Sequence[Concept]) -> tuple[tuple[str, str, re.Pattern[str]], ...]:
+DevConceptTerms = tuple[tuple[str, str, re.Pattern[str]], ...]  # concept, term, its pattern
+
+
+def dev_concept_terms(known: Sequence[Concept]) -> DevConceptTerms:
     """(concept, term, pattern) for the name, paraphrases and values of every dev concept: words
     no training answer may say, since the dev score reads them as never seen."""
     return tuple(

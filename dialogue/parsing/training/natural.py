@@ -19,7 +19,6 @@ unknown style, an answer given twice, or an answer that says a word of a dev con
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -30,6 +29,7 @@ import numpy as np
 
 from dialogue.parsing.training.domains import (
     Concept,
+    DevConceptTerms,
     SynthDomain,
     concepts,
     dev_concept_terms,
@@ -120,11 +120,8 @@ def _mattered(mattered: Any, offered: Sequence[str]) -> tuple[str, ...] | None:
     return tuple(mattered)
 
 
-DevTerms = tuple[tuple[str, str, re.Pattern[str]], ...]
-
-
 def natural_answer_fault(
-    item: NaturalAnswer, known: Sequence[Concept], dev_terms: DevTerms | None = None
+    item: NaturalAnswer, known: Sequence[Concept], dev_terms: DevConceptTerms | None = None
 ) -> str | None:
     """What is wrong with `item` as a training answer, or None (`dev_terms`: the dev concepts'
     words, `dev_concept_terms(known)` when not given)."""
