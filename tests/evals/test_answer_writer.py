@@ -134,10 +134,8 @@ def test_no_natural_training_answer_is_written_by_a_frame_of_the_writer():
     slot holds. A frame of fewer than two words of its own ("{}", "{}?") says nothing."""
     grid = _phrase_tables(aw, skip=frozenset({"STYLES"}))
     frames = {f: _said_in(f) for f in grid if len(re.sub(r"\{\}", " ", f).split()) >= 2}
-    written = [
-        re.sub(r"\s+", " ", item.answer.casefold()).strip(" .!?,")
-        for item in natural.natural_answers()
-    ]
+    # Normalised as the frames are: case, spacing and end punctuation aside.
+    written = [natural.answer_key(item.answer) for item in natural.natural_answers()]
     assert len(frames) > 40 and len(written) > 1000
     shared = [f"{a!r}: {grid[f]} {f!r}" for f, p in frames.items() for a in written if p.match(a)]
     assert not shared, "\n".join(shared)

@@ -67,6 +67,8 @@ from dialogue.parsing.training.synth import (
 # Share of domains whose places are household ones (the phrasing corpus, which shares the
 # domain maker, keeps its own layouts).
 HOUSEHOLD_SHARE = 0.2
+# Share of rows that ask which features mattered (the rest ask yes/no or where it goes).
+FEATURES_SHARE = 0.55
 
 __all__ = [
     "RECIPES",
@@ -175,9 +177,9 @@ def _row(
     base = _base(dom, name, obj)
     kind = rng.random()
     # Recipe 1's draw is pinned, so the natural answers' draw comes only in recipes with them.
-    if deck is not None and kind < 0.55 and rng.random() < RECIPES[recipe].natural_share:
+    if deck is not None and kind < FEATURES_SHARE and rng.random() < RECIPES[recipe].natural_share:
         return _natural_row(rng, dom, deck)
-    if kind < 0.55:
+    if kind < FEATURES_SHARE:
         n = len(dom.features)
         offered = list(range(n))
         if n > 2 and rng.random() < 0.2:

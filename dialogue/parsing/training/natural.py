@@ -11,15 +11,16 @@ training concepts only:
 
 `mattered` is the offered features the answer says mattered ([] for none), or "unclear". Every
 feature of the object is offered. The file is loaded and checked line by line (`parse_natural`),
-and a line at fault is refused with its number: an unknown or dev concept (dev concepts are held
-out of training), a value its concept does not have, a label outside the offered features, an
-unknown style, an answer given twice, or an answer that says a word of a dev concept.
+and a line at fault is refused with its number: bad JSON or a repeated key, an unknown or dev
+concept (dev concepts are held out of training), a value its concept does not have, a label
+outside the offered features, a style its label contradicts, an unknown style, an answer given
+twice, or an answer or object name that says a word of a dev concept.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -121,11 +122,10 @@ def _mattered(mattered: Any, offered: Sequence[str]) -> tuple[str, ...] | None:
 
 
 def natural_answer_fault(
-    item: NaturalAnswer, known: Sequence[Concept], dev_terms: DevConceptTerms | None = None
+    item: NaturalAnswer, values: Mapping[str, tuple[str, ...]], dev_terms: DevConceptTerms
 ) -> str | None:
-    """What is wrong with `item` as a training answer, or None (`dev_terms`: the dev concepts'
-    words, `dev_concept_terms(known)` when not given)."""
-    values = {c.name: c.values for c in known}
+    """What is wrong with `item` as a training answer, or None: `values` are the known concepts'
+    values by name, `dev_terms` the dev concepts' words (`dev_concept_terms`)."""
     if not 2 <= len(item.features) <= 5:
         return f"{len(item.features)} features (an object offers 2 to 5)"
     for name, value in item.features:
@@ -144,7 +144,7 @@ def natural_answer_fault(
         return label_fault
     # The object's name is in the prompt too, so neither may say a held-out word.
     for field, text in (("answer", item.answer), ("object", item.object_name)):
-        for concept, term, pattern in dev_concept_terms(known) if dev_terms is None else dev_terms:
+        for concept, term, pattern in dev_terms:
             if pattern.search(text.casefold()):
                 return (
                     f"the {field} says {term!r}, a word of the dev concept {concept!r}, held "
@@ -176,6 +176,7 @@ def parse_natural(
     first line at fault is refused with its number and what is wrong."""
     out: list[NaturalAnswer] = []
     seen: dict[str, int] = {}
+    values = {c.name: c.values for c in known}
     dev_terms = dev_concept_terms(known)
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -194,7 +195,7 @@ def parse_natural(
             )
         except ValueError as exc:  # json.JSONDecodeError is a ValueError
             raise ValueError(f"{where}: {exc}") from exc
-        fault = natural_answer_fault(item, known, dev_terms)
+        fault = natural_answer_fault(item, values, dev_terms)
         if fault:
             raise ValueError(f"{where}: {fault}")
         key = answer_key(item.answer)
@@ -217,13 +218,17 @@ def natural_answers() -> tuple[NaturalAnswer, ...]:
     )
 
 
+@cache
+def _concepts_by_name() -> dict[str, Concept]:
+    return {c.name: c for c in concepts()}
+
+
 def natural_domain(rng: np.random.Generator, item: NaturalAnswer, like: SynthDomain) -> SynthDomain:
     """A domain of `item`'s concepts, with `like`'s places: each concept's value list is two or
     more of its values, the object's among them."""
-    by_name = {c.name: c for c in concepts()}
     feats = []
     for name, value in item.features:
-        c = by_name[name]
+        c = _concepts_by_name()[name]
         others = [v for v in c.values if v != value]
         k = int(rng.integers(1, len(others) + 1))
         chosen = [str(v) for v in rng.choice(others, size=k, replace=False)]

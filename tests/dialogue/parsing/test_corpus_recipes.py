@@ -10,18 +10,13 @@ import pytest
 
 from dialogue.parsing.training.corpus import RECIPES, corpus_hash, generate_corpus
 from dialogue.parsing.training.domains import (
-    Concept,
     concepts,
     is_dev_concept,
     parse_value_words,
     value_words,
 )
+from tests.dialogue.parsing.made_up_concepts import KNOWN
 
-LIQUIDITY = Concept("flow", ("how it flows",), ("thick", "thin", "set-solid"))
-SHADE = Concept("shade", ("the shade",), ("pale", "dark"))
-# A dev concept (`is_dev_concept`): held out of training, so its words may not be taught.
-WETNESS = Concept("wetness", ("how wet it is", "the moisture"), ("wet", "dry"))
-KNOWN = [LIQUIDITY, SHADE, WETNESS]
 # The first 300 answers of recipe 1 with seed 0, as drawn before recipes existed: the draw of v6
 # and of every adapter trained on its corpus, which must stay the same draw for draw.
 RECIPE_ONE_300 = "924ebf1fa04bdb9ccd875d9330a7542f1eb8587d4b0bf025f8753f9def3146e8"

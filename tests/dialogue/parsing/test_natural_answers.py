@@ -16,7 +16,7 @@ from dialogue.parsing.training.corpus import (
     generate_corpus,
     held_out_concept_pattern,
 )
-from dialogue.parsing.training.domains import Concept, SynthDomain, concepts, is_dev_concept
+from dialogue.parsing.training.domains import SynthDomain, concepts, is_dev_concept
 from dialogue.parsing.training.natural import (
     NATURAL_STYLES,
     NaturalAnswer,
@@ -26,13 +26,9 @@ from dialogue.parsing.training.natural import (
     parse_natural,
 )
 from dialogue.parsing.training.synth import held_out_answers, normalise_answer
+from tests.dialogue.parsing.made_up_concepts import KNOWN
 from tests.paths import ROOT
 
-FLOW = Concept("flow", ("how it flows",), ("thick", "thin", "set-solid"))
-SHADE = Concept("shade", ("the shade",), ("pale", "dark"))
-# A dev concept (`is_dev_concept`): held out of training, so its words may not be taught.
-WETNESS = Concept("wetness", ("how wet it is", "the moisture"), ("wet", "dry"))
-KNOWN = [FLOW, SHADE, WETNESS]
 GOOD = {
     "object": "jar of honey",
     "features": {"flow": "thick", "shade": "dark"},
