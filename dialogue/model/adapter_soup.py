@@ -1,16 +1,17 @@
 """A weighted sum of LoRA adapters trained from the same base, as one adapter (a "weight soup").
 
-Merged, an adapter adds `s * B @ A` to each weight it touches (`merge_adapter`). Adapters that
-share the scale `s` sum exactly as one adapter of their ranks added up:
+Merged, an adapter adds its delta `s * B @ A` to each weight it touches (`merge_adapter`).
+Adapters that share the scale `s` sum exactly as one adapter of their ranks added up:
 
     s * sum_i w_i B_i A_i  =  s * [w_1 B_1, ..., w_n B_n] @ [A_1; ...; A_n]
 
-so the soup stacks the A matrices and scales each B by its weight. Nothing is approximated: the
-soup is written in float32 (the ingredients' bfloat16 values widen exactly) and its merge is the
-weighted sum of the ingredients' merges up to float rounding. Served merged, a soup costs
-nothing at inference; only its file grows with the summed rank. The ingredients must share the
-base weights, the scale, the prompts they were trained on (`prompt_sha256`) and the check form,
-and touch the same modules with the same shapes.
+so the soup stacks the A matrices and scales each B by its weight, and merging it gives the base
+weights plus the weighted sum of the ingredients' deltas (an average when the weights sum to 1).
+Nothing is approximated: the soup is written in float32 (the ingredients' bfloat16 values widen
+exactly), so its merge is that sum up to float rounding. Merged, a soup costs nothing at
+inference; only its file grows, with the summed rank. The ingredients must share the base
+weights, the scale, the prompts they were trained on (`prompt_sha256`) and the check form, and
+touch the same modules with the same shapes.
 
     python -m dialogue.model.adapter_soup --out runs/soup 0.5:dialogue/adapters/parser-lora \
         0.5:runs/parser-lora-v14
@@ -60,76 +61,114 @@ def parse_ingredient(text: str) -> Ingredient:
     return Ingredient(weight, Path(folder))
 
 
-def soup_tensors(parts: Sequence[tuple[float, dict[str, Any]]]) -> dict[str, Any]:
-    """The soup's LoRA tensors (float32) from (weight, tensors) pairs: A stacked, B scaled and
-    placed side by side, module by module. `ModelError` if the ingredients do not touch the
-    same modules with the same shapes."""
+def soup_tensors(
+    parts: Sequence[tuple[float, dict[str, Any]]], names: Sequence[str] | None = None
+) -> tuple[dict[str, Any], tuple[int, ...]]:
+    """The soup's LoRA tensors (float32) from (weight, tensors) pairs, and each ingredient's rank
+    (read from its tensors): A stacked, B scaled and placed side by side, module by module.
+    `ModelError`, naming the ingredient (`names`, else its position), if the ingredients do not
+    touch the same modules, if a matrix is neither A nor B, or if the shapes do not sum."""
     import torch
 
     if len(parts) < 2:
         raise ModelError(f"a soup needs at least two ingredients, not {len(parts)}")
+    label = list(names) if names is not None else [f"ingredient {i + 1}" for i in range(len(parts))]
     keys = sorted(parts[0][1])
-    for i, (_, tensors) in enumerate(parts[1:], start=2):
+    for name, (_, tensors) in zip(label[1:], parts[1:], strict=True):
         if sorted(tensors) != keys:
-            missing = sorted(set(keys) ^ set(tensors))
-            raise ModelError(f"ingredient {i} touches other modules than the first: {missing[:3]}")
+            only_first = sorted(set(keys) - set(tensors))[:3]
+            only_this = sorted(set(tensors) - set(keys))[:3]
+            raise ModelError(
+                f"{name} touches other modules than {label[0]}: {label[0]} alone has "
+                f"{only_first}, {name} alone has {only_this}"
+            )
+    for key in keys:
+        if not key.endswith((".lora_A.weight", ".lora_B.weight")):
+            raise ModelError(f"{label[0]}: {key!r} is not a LoRA A or B matrix")
+    ranks = tuple(_rank(name, tensors) for name, (_, tensors) in zip(label, parts, strict=True))
     soup: dict[str, Any] = {}
     for key in keys:
-        shapes = [tuple(tensors[key].shape) for _, tensors in parts]
+        shapes = {name: tuple(t[key].shape) for name, (_, t) in zip(label, parts, strict=True)}
         if key.endswith(".lora_A.weight"):
-            if len({shape[1:] for shape in shapes}) != 1:
-                raise ModelError(f"{key}: the ingredients' A matrices have shapes {shapes}")
+            if len({shape[1:] for shape in shapes.values()}) != 1:
+                raise ModelError(f"{key}: the A matrices' shapes do not stack: {shapes}")
             soup[key] = torch.cat([t[key].float() for _, t in parts], dim=0).contiguous()
-        elif key.endswith(".lora_B.weight"):
-            if len({shape[:1] for shape in shapes}) != 1:
-                raise ModelError(f"{key}: the ingredients' B matrices have shapes {shapes}")
-            soup[key] = torch.cat([w * t[key].float() for w, t in parts], dim=1).contiguous()
         else:
-            raise ModelError(f"{key}: not a LoRA A or B matrix")
-    return soup
+            if len({shape[:1] for shape in shapes.values()}) != 1:
+                raise ModelError(f"{key}: the B matrices' shapes do not stack: {shapes}")
+            soup[key] = torch.cat([w * t[key].float() for w, t in parts], dim=1).contiguous()
+    return soup, ranks
+
+
+def _rank(name: str, tensors: dict[str, Any]) -> int:
+    """The rank of one adapter: the rows of every A and the columns of every B, which must all be
+    the same (else the soup would pair one ingredient's B columns with another's A rows)."""
+    ranks = {
+        key: int(t.shape[0] if key.endswith(".lora_A.weight") else t.shape[1])
+        for key, t in tensors.items()
+    }
+    if len(set(ranks.values())) != 1:
+        low, high = min(ranks, key=ranks.__getitem__), max(ranks, key=ranks.__getitem__)
+        raise ModelError(
+            f"{name}: its matrices disagree on the rank ({low!r} has {ranks[low]}, "
+            f"{high!r} has {ranks[high]})"
+        )
+    return next(iter(ranks.values()))
 
 
 def write_soup(out: Path, ingredients: Sequence[Ingredient], command: str) -> dict[str, Any]:
-    """Write the soup of `ingredients` to `out` (its adapter file and manifest); returns the
-    manifest. Each ingredient's file must match its manifest."""
+    """Write the soup of `ingredients` to `out`, a new or empty folder (its adapter file and
+    manifest); returns the manifest. Each ingredient's file must match its manifest."""
     from safetensors.torch import load as load_tensors
     from safetensors.torch import save_file
 
-    manifests, parts, scales = [], [], set()
-    for ingredient in ingredients:
+    _check_out(out, ingredients)
+    names = [str(ingredient.folder) for ingredient in ingredients]
+    manifests, parts, scales = [], [], {}
+    for ingredient, name in zip(ingredients, names, strict=True):
         _, data, scale, _ = _read_adapter(ingredient.folder)
         manifests.append(json.loads((ingredient.folder / MANIFEST_FILE).read_text("utf-8")))
         parts.append((ingredient.weight, load_tensors(data)))
-        scales.add(scale)
-    if len(scales) != 1:
-        raise ModelError(f"the ingredients' LoRA scales differ: {sorted(scales)}")
+        scales[name] = scale
+    if len(set(scales.values())) != 1:
+        raise ModelError(f"the ingredients' LoRA scales differ: {scales}")
     for field in SHARED_FIELDS:
-        values = [m.get(field, FIELD_DEFAULTS.get(field)) for m in manifests]
-        if len(set(values)) != 1:
+        values = {
+            name: m.get(field, FIELD_DEFAULTS.get(field))
+            for name, m in zip(names, manifests, strict=True)
+        }
+        if len(set(values.values())) != 1:
             raise ModelError(f"the ingredients' {field} differ: {values}")
-    tensors = soup_tensors(parts)
+    tensors, ranks = soup_tensors(parts, names)
     out.mkdir(parents=True, exist_ok=True)
     path = out / ADAPTER_FILE
     save_file(tensors, str(path))
     data = path.read_bytes()
-    scale = scales.pop()
+    scale = scales[names[0]]
     first = manifests[0]
-    rank = sum(int(m["hyperparameters"]["rank"]) for m in manifests)
+    rank = sum(ranks)
     manifest: dict[str, Any] = {
         field: first[field] for field in SHARED_FIELDS if first.get(field) is not None
     }
     manifest |= {
-        "hyperparameters": dict(
-            first["hyperparameters"], rank=rank, alpha=scale * rank, dtype="float32"
-        ),
+        # Only what the soup has of its own: the training settings are each ingredient's, in
+        # its command below. The file is float32, whatever precision the ingredients trained in.
+        "hyperparameters": {
+            "rank": rank,
+            "alpha": scale * rank,
+            "scale": scale,
+            "target_modules": first["hyperparameters"].get("target_modules"),
+            "storage_dtype": "float32",
+        },
         "soup": [
             {
                 "weight": ingredient.weight,
                 "folder": str(ingredient.folder),
+                "rank": ingredient_rank,
                 "adapter_sha256": m["adapter_sha256"],
                 "command": m.get("command"),
             }
-            for ingredient, m in zip(ingredients, manifests, strict=True)
+            for ingredient, m, ingredient_rank in zip(ingredients, manifests, ranks, strict=True)
         ],
         "command": command,
         "adapter_file": ADAPTER_FILE,
@@ -138,6 +177,19 @@ def write_soup(out: Path, ingredients: Sequence[Ingredient], command: str) -> di
     }
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest
+
+
+def _check_out(out: Path, ingredients: Sequence[Ingredient]) -> None:
+    """Refuse an output folder that would overwrite anything: one of the ingredients (the shipped
+    adapter among them), or any folder with files in it."""
+    target = out.resolve()
+    for ingredient in ingredients:
+        if ingredient.folder.resolve() == target:
+            raise ModelError(
+                f"--out {out} is the ingredient {ingredient.folder}: choose a new folder"
+            )
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ModelError(f"--out {out} exists and is not an empty folder: choose a new folder")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,6 +30,13 @@ def _adapter(folder: Path, seed: int, rank: int = 2, **manifest_fields: object) 
         b = torch.randn(out_features, rank, generator=generator)
         tensors[f"{STEM}.{module}.lora_A.weight"] = a.to(torch.bfloat16)
         tensors[f"{STEM}.{module}.lora_B.weight"] = b.to(torch.bfloat16)
+    return _write(folder, tensors, rank=rank, seed=seed, **manifest_fields)
+
+
+def _write(
+    folder: Path, tensors: dict[str, torch.Tensor], rank: int = 2, seed: int = 0, **fields: object
+) -> Path:
+    """`tensors` saved as an adapter folder whose manifest matches the file."""
     folder.mkdir(parents=True)
     save_file(tensors, str(folder / "adapter.safetensors"))
     manifest = {
@@ -39,7 +46,7 @@ def _adapter(folder: Path, seed: int, rank: int = 2, **manifest_fields: object) 
         "command": f"clarify train-adapter --seed {seed}",
         "adapter_file": "adapter.safetensors",
         "adapter_sha256": hashlib.sha256((folder / "adapter.safetensors").read_bytes()).hexdigest(),
-    } | manifest_fields
+    } | fields
     (folder / "manifest.json").write_text(json.dumps(manifest))
     return folder
 
@@ -83,6 +90,8 @@ def test_a_soup_merges_to_the_weighted_sum_of_its_ingredients(tmp_path: Path):
     manifest = write_soup(soup, [Ingredient(0.25, one), Ingredient(0.75, two)], "cmd")
     assert manifest["hyperparameters"]["rank"] == 5
     assert manifest["hyperparameters"]["scale"] == SCALE
+    assert manifest["hyperparameters"]["alpha"] == SCALE * 5
+    assert [p["rank"] for p in manifest["soup"]] == [2, 3]
     assert [p["weight"] for p in manifest["soup"]] == [0.25, 0.75]
     assert _read_adapter(soup)[2] == SCALE  # the file matches the manifest it wrote
     base = _Named()
@@ -109,9 +118,9 @@ def test_a_soup_of_one_adapter_with_itself_merges_as_the_adapter(tmp_path: Path)
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
-        ("base_weights_sha256", "other", "base_weights_sha256 differ: \\['base', 'other'\\]"),
+        ("base_weights_sha256", "other", "base_weights_sha256 differ: .*'base'.*'other'"),
         ("prompt_sha256", "other", "prompt_sha256 differ"),
-        ("check_form", "name-value", "check_form differ: \\['name', 'name-value'\\]"),
+        ("check_form", "name-value", "check_form differ: .*'name'.*'name-value'"),
         ("hyperparameters", {"rank": 2, "alpha": 2.0, "scale": 1.0}, "scales differ"),
     ],
 )
@@ -130,19 +139,65 @@ def test_a_missing_check_form_is_the_name_form(tmp_path: Path):
     assert "check_form" not in manifest  # as the first's: read as "name"
 
 
-def test_ingredients_over_other_modules_or_shapes_are_refused(tmp_path: Path):
+def _reshaped(folder: Path, key: str, shape: tuple[int, int]) -> Path:
+    """The seed-2 adapter with the matrix `key` of another shape."""
+    from safetensors.torch import load_file
+
+    _adapter(folder.with_name(folder.name + "-source"), seed=2)
+    tensors = load_file(str(folder.with_name(folder.name + "-source") / "adapter.safetensors"))
+    tensors[key] = torch.ones(shape, dtype=torch.bfloat16)
+    return _write(folder, tensors)
+
+
+@pytest.mark.parametrize(
+    ("key", "shape", "message"),
+    [
+        # q_proj's A over 17 inputs: it cannot stack on the first's 16.
+        ("self_attn.q_proj.lora_A.weight", (2, 17), "A matrices' shapes do not stack"),
+        # q_proj's B with 15 outputs: it cannot sit beside the first's 16.
+        ("self_attn.q_proj.lora_B.weight", (15, 2), "B matrices' shapes do not stack"),
+        # an A of rank 3 beside its B of rank 2: the columns would pair with the wrong rows.
+        ("self_attn.q_proj.lora_A.weight", (3, 16), "its matrices disagree on the rank"),
+    ],
+)
+def test_ingredients_whose_shapes_do_not_sum_are_refused(tmp_path: Path, key, shape, message):
     one = _adapter(tmp_path / "one", seed=1)
-    other = tmp_path / "other"
-    other.mkdir()
-    tensors = {f"{STEM}.self_attn.q_proj.lora_A.weight": torch.ones(2, 16)}
-    save_file(tensors, str(other / "adapter.safetensors"))
-    manifest = json.loads((one / "manifest.json").read_text())
-    manifest["adapter_sha256"] = hashlib.sha256(
-        (other / "adapter.safetensors").read_bytes()
-    ).hexdigest()
-    (other / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(ModelError, match="ingredient 2 touches other modules"):
+    two = _reshaped(tmp_path / "two", f"{STEM}.{key}", shape)
+    with pytest.raises(ModelError, match=message):
+        write_soup(tmp_path / "soup", [Ingredient(0.5, one), Ingredient(0.5, two)], "cmd")
+
+
+def test_ingredients_over_other_modules_are_refused(tmp_path: Path):
+    one = _adapter(tmp_path / "one", seed=1)
+    other = _write(
+        tmp_path / "other", {f"{STEM}.self_attn.q_proj.lora_A.weight": torch.ones(2, 16)}
+    )
+    with pytest.raises(ModelError, match=f"{other} touches other modules than {one}"):
         write_soup(tmp_path / "soup", [Ingredient(0.5, one), Ingredient(0.5, other)], "cmd")
+
+
+def test_a_matrix_that_is_not_lora_is_refused(tmp_path: Path):
+    odd = _write(tmp_path / "odd", {f"{STEM}.self_attn.q_proj.weight": torch.ones(16, 16)})
+    with pytest.raises(ModelError, match="is not a LoRA A or B matrix"):
+        write_soup(tmp_path / "soup", [Ingredient(0.5, odd), Ingredient(0.5, odd)], "cmd")
+
+
+def test_an_output_folder_that_would_overwrite_is_refused(tmp_path: Path):
+    one = _adapter(tmp_path / "one", seed=1)
+    two = _adapter(tmp_path / "two", seed=2)
+    shipped = (one / "adapter.safetensors").read_bytes()
+    with pytest.raises(ModelError, match=f"--out {one} is the ingredient {one}"):
+        write_soup(one, [Ingredient(0.5, one), Ingredient(0.5, two)], "cmd")
+    assert (one / "adapter.safetensors").read_bytes() == shipped
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "notes.txt").write_text("kept")
+    with pytest.raises(ModelError, match=f"--out {used} exists and is not an empty folder"):
+        write_soup(used, [Ingredient(0.5, one), Ingredient(0.5, two)], "cmd")
+    assert sorted(p.name for p in used.iterdir()) == ["notes.txt"]
+    (tmp_path / "empty").mkdir()
+    write_soup(tmp_path / "empty", [Ingredient(0.5, one), Ingredient(0.5, two)], "cmd")
+    assert (tmp_path / "empty" / "adapter.safetensors").is_file()
 
 
 def test_an_ingredient_whose_file_does_not_match_its_manifest_is_refused(tmp_path: Path):
@@ -161,6 +216,7 @@ def test_an_ingredient_whose_file_does_not_match_its_manifest_is_refused(tmp_pat
         ("half:runs/a", "weight 'half' is not a number"),
         ("0:runs/a", "weight 0.0 must be finite and not zero"),
         ("nan:runs/a", "weight nan must be finite"),
+        ("inf:runs/a", "weight inf must be finite"),
     ],
 )
 def test_a_bad_ingredient_is_named(text, message):
