@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +28,20 @@ def phrasing_adapter_dir() -> Path:
     return Path(__file__).resolve().parents[1] / "adapters" / "phrasing-lora"
 
 
-def _read_adapter(directory: Path) -> tuple[Path, bytes, float, str]:
-    """(file, its bytes, LoRA scale, sha256) of an adapter whose file matches its manifest."""
+@dataclass(frozen=True, slots=True)
+class AdapterFile:
+    """An adapter folder as read and checked: its file, the file's bytes and sha256, the LoRA
+    scale, and the manifest they were checked against."""
+
+    path: Path
+    data: bytes
+    scale: float
+    sha256: str
+    manifest: dict[str, Any]
+
+
+def _read_adapter(directory: Path) -> AdapterFile:
+    """The adapter in `directory`, once its file matches the sha256 its manifest records."""
     import hashlib
     import json
 
@@ -46,7 +59,7 @@ def _read_adapter(directory: Path) -> tuple[Path, bytes, float, str]:
             f"adapter {path} has sha256 {digest}, its manifest records "
             f"{manifest.get('adapter_sha256')!r}"
         )
-    return path, data, scale, digest
+    return AdapterFile(path, data, scale, digest, manifest)
 
 
 def merged_copy(weights_dir: Path, adapter: Path, load: Callable[[Path], Any]) -> Path:
@@ -59,7 +72,7 @@ def merged_copy(weights_dir: Path, adapter: Path, load: Callable[[Path], Any]) -
     merge; `weights_dir` is itself named by the base weights' hash (`weights.ensure_converted`).
     `load` reads a model from a folder (`_loading.read_weights` with the caller's dtype).
     """
-    digest = _read_adapter(adapter)[3]
+    digest = _read_adapter(adapter).sha256
 
     def build() -> Any:
         model = load(weights_dir)
@@ -99,7 +112,8 @@ def merge_adapter(module: Any, directory: Path) -> None:
     import torch
     from safetensors.torch import load as load_tensors
 
-    path, data, scale, _ = _read_adapter(directory)
+    adapter = _read_adapter(directory)
+    path, data, scale = adapter.path, adapter.data, adapter.scale
     if getattr(module, "packed", False):
         raise ModelError(
             f"cannot merge {path} into a model whose layers are packed (no plain weights to add "

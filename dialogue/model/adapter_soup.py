@@ -62,17 +62,17 @@ def parse_ingredient(text: str) -> Ingredient:
 
 
 def soup_tensors(
-    parts: Sequence[tuple[float, dict[str, Any]]], names: Sequence[str] | None = None
+    parts: Sequence[tuple[float, dict[str, Any]]], names: Sequence[str]
 ) -> tuple[dict[str, Any], tuple[int, ...]]:
     """The soup's LoRA tensors (float32) from (weight, tensors) pairs, and each ingredient's rank
     (read from its tensors): A stacked, B scaled and placed side by side, module by module.
-    `ModelError`, naming the ingredient (`names`, else its position), if the ingredients do not
-    touch the same modules, if a matrix is neither A nor B, or if the shapes do not sum."""
+    `ModelError`, naming the ingredient by its name in `names`, if the ingredients do not touch
+    the same modules, if a matrix is neither A nor B, or if the shapes do not sum."""
     import torch
 
     if len(parts) < 2:
         raise ModelError(f"a soup needs at least two ingredients, not {len(parts)}")
-    label = list(names) if names is not None else [f"ingredient {i + 1}" for i in range(len(parts))]
+    label = list(names)
     keys = sorted(parts[0][1])
     for name, (_, tensors) in zip(label[1:], parts[1:], strict=True):
         if sorted(tensors) != keys:
@@ -126,10 +126,10 @@ def write_soup(out: Path, ingredients: Sequence[Ingredient], command: str) -> di
     names = [str(ingredient.folder) for ingredient in ingredients]
     manifests, parts, scales = [], [], {}
     for ingredient, name in zip(ingredients, names, strict=True):
-        _, data, scale, _ = _read_adapter(ingredient.folder)
-        manifests.append(json.loads((ingredient.folder / MANIFEST_FILE).read_text("utf-8")))
-        parts.append((ingredient.weight, load_tensors(data)))
-        scales[name] = scale
+        adapter = _read_adapter(ingredient.folder)
+        manifests.append(adapter.manifest)
+        parts.append((ingredient.weight, load_tensors(adapter.data)))
+        scales[name] = adapter.scale
     if len(set(scales.values())) != 1:
         raise ModelError(f"the ingredients' LoRA scales differ: {scales}")
     for field in SHARED_FIELDS:

@@ -93,7 +93,7 @@ def test_a_soup_merges_to_the_weighted_sum_of_its_ingredients(tmp_path: Path):
     assert manifest["hyperparameters"]["alpha"] == SCALE * 5
     assert [p["rank"] for p in manifest["soup"]] == [2, 3]
     assert [p["weight"] for p in manifest["soup"]] == [0.25, 0.75]
-    assert _read_adapter(soup)[2] == SCALE  # the file matches the manifest it wrote
+    assert _read_adapter(soup).scale == SCALE  # the file matches the manifest it wrote
     base = _Named()
     before = _weights(base)
     merge_adapter(base, soup)
